@@ -1,0 +1,1 @@
+"""prong whole-body control: pinocchio model, estimator, tasks, 5-level HQP and the control loop."""

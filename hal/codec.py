@@ -347,7 +347,7 @@ def _raise_encode(kind: FrameKind, values: tuple[Any, ...]) -> NoReturn:
                 raise EncodeRangeError(spec.name, v, spec.minimum, spec.maximum)
         else:
             tol = abs(spec.factor) * 1e-6
-            if not (isinstance(v, Real) and spec.minimum - tol <= v <= spec.maximum + tol):
+            if not (isinstance(v, Real) and spec.minimum - tol <= float(v) <= spec.maximum + tol):
                 raise EncodeRangeError(spec.name, v, spec.minimum, spec.maximum)
     raise ProtocolError(f"{kind.value}: cannot encode {values!r}")  # pragma: no cover
 

@@ -1,0 +1,1 @@
+"""Smallest Unrejectable Force (SUF) and the Rejectable Force Polytope (RFP)."""

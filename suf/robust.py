@@ -1,0 +1,272 @@
+"""Affine (SOCP, Sec. IV) and quadratic (SDP, appendix) control-law approximations of the SUF.
+
+Reparametrisation (the paper's null-space form, after eliminating τ, see :mod:`suf.problem`):
+``λ = λ0 + L F + N z`` with ``G λ0 = g`` (least squares), ``L = −G⁺H`` and ``N`` a basis of the
+null space of ``G``. Every inequality row ``i`` becomes ``a_Fi·F + a_zi·z ≤ b_i`` with
+``a_F = A_F + A_λ L``, ``a_z = A_λ N``, ``b = b − A_λ λ0`` (rows normalised).
+
+The disturbance ball is ``F = ρ u``, ``‖u‖ ≤ 1``.
+
+* affine law ``z = z0 + Ṽ u`` (``Ṽ = ρ V`` of the paper): row ``i`` holds for every ``u`` iff
+  ``a_zi·z0 + ‖ρ a_Fi + Ṽᵀ a_zi‖ ≤ b_i`` — a 4-D second-order cone, jointly convex in
+  ``(ρ, z0, Ṽ)``; maximise ρ.
+* quadratic law ``z_l = z0_l + Ṽ_l·u + uᵀ W_l u``: with ``c_i = ρ a_Fi + Ṽᵀ a_zi``,
+  ``Q_i = Σ_l a_zil W_l``, row ``i`` holds for every ``‖u‖ ≤ 1`` iff (S-lemma, exact here) some
+  ``ξ_i ≥ 0`` makes ``[[b_i − a_zi·z0 − ξ_i, −c_iᵀ/2], [−c_i/2, ξ_i I − Q_i]] ⪰ 0``.
+
+Both are conservative: affine ≤ quadratic ≤ exact. Solved with Clarabel (sparse CSC data,
+pattern built once per problem size, values filled with numpy).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import clarabel
+import numpy as np
+import numpy.typing as npt
+import scipy.sparse as sp
+
+from suf.errors import SolverError
+from suf.problem import SufProblem
+from suf.result import SufResult
+
+FloatArray = npt.NDArray[np.float64]
+
+_SQRT2 = np.sqrt(2.0)
+
+
+@dataclass(frozen=True)
+class RobustRows:
+    """Inequality rows in the (F, z) parametrisation (normalised rows).
+
+    Attributes:
+        a_F: (p, 3), a_z: (p, k), b: (p,) — ``a_F F + a_z z ≤ b``.
+        consistent: False if G has rank < 6 and some F in every ball breaks the equalities.
+    """
+
+    a_F: FloatArray
+    a_z: FloatArray
+    b: FloatArray
+    consistent: bool
+
+
+def robust_rows(prob: SufProblem) -> RobustRows:
+    """Eliminate the equalities: ``λ = λ0 + L F + N z`` (SVD of G)."""
+    G = prob.G
+    U, s, Vt = np.linalg.svd(G)
+    tol = max(G.shape) * np.finfo(float).eps * (s[0] if s.size else 1.0) * 1e3
+    r = int(np.sum(s > tol))
+    Ur, sr, Vr = U[:, :r], s[:r], Vt[:r].T
+    Gp = Vr @ np.diag(1.0 / sr) @ Ur.T
+    N = Vt[r:].T
+    lam0 = Gp @ prob.g
+    L = -Gp @ prob.H
+    consistent = True
+    if r < G.shape[0]:
+        Uo = U[:, r:]
+        scale = 1.0 + np.abs(prob.g).max() + np.abs(prob.H).max()
+        consistent = bool(np.abs(Uo.T @ prob.H).max() < 1e-9 * scale
+                          and np.abs(Uo.T @ prob.g).max() < 1e-9 * scale)
+    a_F = prob.A_F + prob.A_lam @ L
+    a_z = prob.A_lam @ N
+    b = prob.b - prob.A_lam @ lam0
+    nrm = np.sqrt((a_F * a_F).sum(axis=1) + (a_z * a_z).sum(axis=1))
+    # Rows that depend on neither F nor z (e.g. a joint whose axis passes through the
+    # end-effector) are constants: they only decide feasibility of the nominal point.
+    keep = nrm > 1e-9 * max(1.0, float(nrm.max(initial=0.0)))
+    if np.any(b[~keep] < -1e-9 * max(1.0, float(np.abs(b).max()))):
+        consistent = False
+    nrm = nrm[keep]
+    return RobustRows(a_F[keep] / nrm[:, None], a_z[keep] / nrm[:, None], b[keep] / nrm,
+                      consistent)
+
+
+def _settings() -> clarabel.DefaultSettings:
+    st = clarabel.DefaultSettings()
+    st.verbose = False
+    st.presolve_enable = False
+    st.max_threads = 1
+    st.tol_gap_abs = 1e-9
+    st.tol_gap_rel = 1e-9
+    st.tol_feas = 1e-9
+    return st
+
+
+def _status(sol: clarabel.DefaultSolution) -> str:
+    s = str(sol.status)
+    if s in ("Solved", "AlmostSolved"):
+        return "optimal"
+    if s in ("PrimalInfeasible", "AlmostPrimalInfeasible"):
+        return "infeasible"
+    if s in ("DualInfeasible", "AlmostDualInfeasible"):
+        return "unbounded"
+    raise SolverError(f"Clarabel: status {s}")
+
+
+class _ConicBase:
+    """Shared driver: build (A, b, cones) for a problem, solve, read ρ and the worst u."""
+
+    method = ""
+
+    def __init__(self) -> None:
+        self.settings = _settings()
+
+    def _assemble(self, rows: RobustRows, bound: float
+                  ) -> tuple[sp.csc_matrix, FloatArray, list[object], int]:
+        raise NotImplementedError
+
+    def solve(self, prob: SufProblem) -> SufResult:
+        """SUF lower bound [N] from the optimal control law of this class."""
+        t0 = time.perf_counter()
+        rows = robust_rows(prob)
+        if not rows.consistent:
+            return SufResult(0.0, np.array([0.0, 0.0, -1.0]), self.method, "degenerate",
+                             (time.perf_counter() - t0) * 1e3)
+        A, b, cones, n = self._assemble(rows, prob.force_bound_N)
+        q = np.zeros(n)
+        q[0] = -1.0
+        P = sp.csc_matrix((n, n))
+        solver = clarabel.DefaultSolver(P, q, A, b, cones, self.settings)
+        sol = solver.solve()
+        status = _status(sol)
+        info = {"iterations": int(sol.iterations), "clarabel_status": str(sol.status)}
+        if status == "infeasible":
+            return SufResult(0.0, np.array([0.0, 0.0, -1.0]), self.method, "infeasible",
+                             (time.perf_counter() - t0) * 1e3, info=info)
+        if status == "unbounded":
+            raise SolverError("Clarabel: the SUF program is unbounded (ρ is capped, so this "
+                              "indicates a modelling error)")
+        x = np.asarray(sol.x)
+        rho = max(0.0, float(x[0]))
+        direction = self._worst_direction(rows, x, np.asarray(sol.z))
+        return SufResult(rho, direction, self.method, "optimal" if rho > 0 else "degenerate",
+                         (time.perf_counter() - t0) * 1e3, info=info)
+
+    def _worst_direction(self, rows: RobustRows, x: FloatArray, z: FloatArray) -> FloatArray:
+        raise NotImplementedError
+
+
+class AffineSolver(_ConicBase):
+    """Affine control law SOCP (Sec. IV): variables (ρ, z0, Ṽ)."""
+
+    method = "affine"
+
+    def _assemble(self, rows: RobustRows, bound: float
+                  ) -> tuple[sp.csc_matrix, FloatArray, list[object], int]:
+        a_F, a_z, bb = rows.a_F, rows.a_z, rows.b
+        p, k = a_z.shape
+        n = 1 + k + 3 * k  # ρ, z0 (k), Ṽ (k×3 row-major: Ṽ[l, j] at 1 + k + 3 l + j)
+        # Two bound rows (0 ≤ ρ ≤ bound), then p cones of dimension 4.
+        r_idx, c_idx, vals = [np.array([0, 1])], [np.array([0, 0])], [np.array([-1.0, 1.0])]
+        base = 2 + 4 * np.arange(p)
+        # row base: a_z·z0
+        r_idx.append(np.repeat(base, k))
+        c_idx.append(np.tile(1 + np.arange(k), p))
+        vals.append(a_z.reshape(-1))
+        for j in range(3):
+            # rows base+1+j: −(ρ a_Fij + Σ_l a_zil Ṽ[l, j])
+            r_idx.append(base + 1 + j)
+            c_idx.append(np.zeros(p, dtype=int))
+            vals.append(-a_F[:, j])
+            r_idx.append(np.repeat(base + 1 + j, k))
+            c_idx.append(np.tile(1 + k + 3 * np.arange(k) + j, p))
+            vals.append(-a_z.reshape(-1))
+        m = 2 + 4 * p
+        A = sp.csc_matrix((np.concatenate(vals), (np.concatenate(r_idx),
+                                                   np.concatenate(c_idx))), shape=(m, n))
+        b = np.zeros(m)
+        b[1] = bound
+        b[base] = bb
+        cones: list[object] = [clarabel.NonnegativeConeT(2)]
+        cones += [clarabel.SecondOrderConeT(4)] * p
+        return A, b, cones, n
+
+    def _worst_direction(self, rows: RobustRows, x: FloatArray, z: FloatArray) -> FloatArray:
+        # The active cone with the largest dual carries the worst u: u* = −(cone vector)/‖·‖.
+        p = rows.b.shape[0]
+        zz = z[2:].reshape(p, 4)
+        i = int(np.argmax(zz[:, 0]))
+        v = zz[i, 1:]
+        nv = np.linalg.norm(v)
+        return v / nv if nv > 0 else np.array([0.0, 0.0, -1.0])
+
+
+# svec order of a 4×4 upper triangle, column-major: (0,0),(0,1),(1,1),(0,2),(1,2),(2,2),...
+_SVEC4 = [(r, c) for c in range(4) for r in range(c + 1)]
+_SVEC_POS = {rc: i for i, rc in enumerate(_SVEC4)}
+# W_l symmetric 3×3 stored as 6 entries (r ≤ c): (0,0),(0,1),(1,1),(0,2),(1,2),(2,2)
+_SYM3 = [(r, c) for c in range(3) for r in range(c + 1)]
+
+
+class QuadraticSolver(_ConicBase):
+    """Quadratic control law SDP (appendix): variables (ρ, z0, Ṽ, W, ξ), one 4×4 LMI per row."""
+
+    method = "quadratic"
+
+    def _assemble(self, rows: RobustRows, bound: float
+                  ) -> tuple[sp.csc_matrix, FloatArray, list[object], int]:
+        a_F, a_z, bb = rows.a_F, rows.a_z, rows.b
+        p, k = a_z.shape
+        iz0 = 1
+        iV = 1 + k             # Ṽ[l, j] at iV + 3 l + j
+        iW = iV + 3 * k        # W_l entry e (of _SYM3) at iW + 6 l + e
+        ixi = iW + 6 * k       # ξ_i at ixi + i
+        n = ixi + p
+        r_idx: list[npt.NDArray[np.int64]] = [np.array([0, 1])]
+        c_idx: list[npt.NDArray[np.int64]] = [np.array([0, 0])]
+        vals: list[FloatArray] = [np.array([-1.0, 1.0])]
+        # ξ ≥ 0: rows 2..2+p
+        r_idx.append(2 + np.arange(p))
+        c_idx.append(ixi + np.arange(p))
+        vals.append(-np.ones(p))
+        base = 2 + p + 10 * np.arange(p)
+        ar = np.arange(p)
+        # The cone vector is s = b − A x = svec(M_i). Entry (0,0): b_i − a_zi·z0 − ξ_i.
+        pos = base + _SVEC_POS[(0, 0)]
+        r_idx.append(np.repeat(pos, k))
+        c_idx.append(np.tile(iz0 + np.arange(k), p))
+        vals.append(a_z.reshape(-1))
+        r_idx.append(pos)
+        c_idx.append(ixi + ar)
+        vals.append(np.ones(p))
+        # Entries (0, 1+j) = −c_ij/2, scaled by √2: s = −(√2/2) c_ij → A = +(√2/2)(∂c_ij).
+        for j in range(3):
+            pos = base + _SVEC_POS[(0, 1 + j)]
+            r_idx.append(pos)
+            c_idx.append(np.zeros(p, dtype=np.int64))
+            vals.append(_SQRT2 / 2 * a_F[:, j])
+            r_idx.append(np.repeat(pos, k))
+            c_idx.append(np.tile(iV + 3 * np.arange(k) + j, p))
+            vals.append(_SQRT2 / 2 * a_z.reshape(-1))
+        # Entries (1+r, 1+c) = ξ δ_rc − Q_i[r, c] (off-diagonal scaled by √2).
+        for e, (r, c) in enumerate(_SYM3):
+            pos = base + _SVEC_POS[(1 + r, 1 + c)]
+            sc = 1.0 if r == c else _SQRT2
+            r_idx.append(np.repeat(pos, k))
+            c_idx.append(np.tile(iW + 6 * np.arange(k) + e, p))
+            vals.append(sc * a_z.reshape(-1))
+            if r == c:
+                r_idx.append(pos)
+                c_idx.append(ixi + ar)
+                vals.append(-np.ones(p))
+        m = 2 + p + 10 * p
+        A = sp.csc_matrix((np.concatenate(vals), (np.concatenate(r_idx),
+                                                   np.concatenate(c_idx))), shape=(m, n))
+        b = np.zeros(m)
+        b[1] = bound
+        b[base + _SVEC_POS[(0, 0)]] = bb
+        cones: list[object] = [clarabel.NonnegativeConeT(2 + p)]
+        cones += [clarabel.PSDTriangleConeT(4)] * p
+        return A, b, cones, n
+
+    def _worst_direction(self, rows: RobustRows, x: FloatArray, z: FloatArray) -> FloatArray:
+        # The most active LMI's dual Z = [[z00, y/2ᵀ], [...]] ⪰ 0 of rank 1 ≈ t [1; u][1; u]ᵀ:
+        # u = Z[1:, 0] / Z[0, 0]; F = ρ u points along the worst direction.
+        p = rows.b.shape[0]
+        zz = z[2 + p:].reshape(p, 10)
+        i = int(np.argmax(zz[:, 0]))
+        col = np.array([zz[i, _SVEC_POS[(0, 1 + j)]] / _SQRT2 for j in range(3)])
+        nv = np.linalg.norm(col)
+        return col / nv if nv > 0 else np.array([0.0, 0.0, -1.0])

@@ -50,9 +50,14 @@ Error bits (:class:`hal.types.ErrorBits`): the fault bits latch until RESET_FAUL
 set while in WATCHDOG_DAMPING; COMMAND_INVALID is set by a rejected command or control frame
 and cleared by the next accepted command (or RESET_FAULT).
 
-Emergency events (:meth:`ActuatorBank.pending_emcy`) follow CANopen: one event when an error
-appears (code of :class:`EmcyCode`), and ``EmcyCode.NO_ERROR`` (0x0000) when the watchdog
-clears on resumed commands or RESET_FAULT clears a latched fault.
+Emergency events (:meth:`ActuatorBank.pending_emcy`) follow CANopen: one event when a fault
+latches or the watchdog trips (code of :class:`hal.codec.EmcyCode`), and ``NO_ERROR`` (0x0000)
+when the watchdog clears on resumed commands or RESET_FAULT clears a latched fault. A rejected
+command raises no EMCY (the protocol has no code for it): it shows as COMMAND_INVALID in the
+state frame and in :attr:`ActuatorBank.invalid_commands`.
+
+:class:`hal.codec.ControlCode`, :class:`hal.codec.NmtState` and :class:`hal.codec.EmcyCode`
+are the protocol's enumerations, used here as they are.
 """
 
 from __future__ import annotations
@@ -60,12 +65,13 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from enum import Enum, IntEnum
+from enum import Enum
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
+from hal.codec import ControlCode, EmcyCode, NmtState
 from hal.description import RobotDescription
 from hal.types import ErrorBits, JointMode, StatusBits
 
@@ -79,47 +85,8 @@ __all__ = [
     "ActuatorBankOptions",
     "ActuatorFaultKind",
     "ActuatorStateFrame",
-    "ControlCode",
-    "EmcyCode",
     "EmcyEvent",
-    "NmtState",
 ]
-
-
-class ControlCode(IntEnum):
-    """Code of a control (enable/disable/reset) frame; values as in :mod:`hal.codec`."""
-
-    ENABLE = 1
-    DISABLE = 2
-    RESET_FAULT = 3
-
-
-class NmtState(IntEnum):
-    """Drive state of one actuator; values as in :mod:`hal.codec`."""
-
-    DISABLED = 0
-    ENABLED = 1
-    FAULT = 2
-    WATCHDOG_DAMPING = 3
-
-
-class EmcyCode(IntEnum):
-    """Error codes of the emergency (EMCY) frame, from CANopen DS301/DS402."""
-
-    NO_ERROR = 0x0000
-    """Error reset (a latched fault was reset, or the watchdog cleared)."""
-    OVERCURRENT = 0x2310
-    """Continuous over-current."""
-    OVERTEMPERATURE = 0x4210
-    """Excess temperature (winding estimate above ``max_temperature_C``)."""
-    INTERNAL = 0x6100
-    """Internal software error."""
-    ENCODER = 0x7305
-    """Incremental sensor 1 (joint encoder) fault."""
-    HEARTBEAT = 0x8130
-    """Life-guard / heartbeat error: the command watchdog expired."""
-    PROTOCOL = 0x8200
-    """Protocol error: a command or control frame was rejected."""
 
 
 class ActuatorFaultKind(Enum):
@@ -182,7 +149,7 @@ class ActuatorStateFrame:
         temperature_C: Winding temperature estimate [°C].
         status: :class:`hal.types.StatusBits`.
         error: :class:`hal.types.ErrorBits`.
-        counter: Counter of the last accepted command (-1 before the first one).
+        counter: Counter of the last accepted command (0 before the first one).
         nmt_state: :class:`NmtState`.
 
     """
@@ -312,11 +279,12 @@ class ActuatorBank:
         self._tau_ff = np.zeros(n)
         self._kp = np.zeros(n)
         self._kd = np.zeros(n)
-        self._counter = np.full(n, -1, dtype=np.int64)
+        self._counter = np.zeros(n, dtype=np.int64)
         self._last_cmd_t = np.full(n, -np.inf)
         self._wd_ref_t = np.full(n, -np.inf)
-        self.control_seq = np.full(n, -1, dtype=np.int64)
-        """Sequence number of the last control frame per actuator (-1 before the first)."""
+        self.control_seq = np.zeros(n, dtype=np.int64)
+        """Sequence number of the last control frame per actuator (0 before the first); the
+        HEARTBEAT frame echoes it."""
         # Counters
         self.invalid_commands = np.zeros(n, dtype=np.int64)
         """Rejected command and control frames per actuator."""
@@ -366,7 +334,7 @@ class ActuatorBank:
         vals = [_field(fields, name) for name in COMMAND_FIELDS]
         mode, q_ref, dq_ref, tau_ff, kp, kd, counter = vals
         if not self._valid(i, mode, q_ref, dq_ref, tau_ff, kp, kd, counter):
-            self._reject(i, t_s)
+            self._reject(i)
             return False
         self._mode[i] = int(mode)
         self._q_ref[i] = float(q_ref)
@@ -403,11 +371,9 @@ class ActuatorBank:
                     and abs(tau) <= self._tau_lim[i] and 0.0 <= p <= self._kp_hi
                     and 0.0 <= d <= self._kd_hi)
 
-    def _reject(self, i: int, t_s: float) -> None:
+    def _reject(self, i: int) -> None:
         self.invalid_commands[i] += 1
-        if not self._error[i] & ErrorBits.COMMAND_INVALID:
-            self._error[i] |= int(ErrorBits.COMMAND_INVALID)
-            self._emit(i, EmcyCode.PROTOCOL, t_s)
+        self._error[i] |= int(ErrorBits.COMMAND_INVALID)
 
     def control(self, code: int, seq: int, t_s: float,
                 index: int | Sequence[int] | None = None) -> None:
@@ -433,7 +399,7 @@ class ActuatorBank:
             cc = ControlCode(int(code))
         except ValueError:
             for i in idx:
-                self._reject(i, t_s)
+                self._reject(i)
             return
         for i in idx:
             self.control_seq[i] = int(seq)
@@ -511,7 +477,7 @@ class ActuatorBank:
                 st[i] = NmtState.WATCHDOG_DAMPING
                 self._error[i] |= int(ErrorBits.WATCHDOG)
                 self.watchdog_trips[i] += 1
-                self._emit(int(i), EmcyCode.HEARTBEAT, t_s)
+                self._emit(int(i), EmcyCode.COMMAND_WATCHDOG, t_s)
         # 2. encoder
         np.copyto(self._q_enc, q)
         np.copyto(self._dq_enc, dq)
@@ -639,7 +605,7 @@ class ActuatorBank:
 
     @property
     def counter(self) -> IntArray:
-        """Counter of the last accepted command per actuator (-1 before the first)."""
+        """Counter of the last accepted command per actuator (0 before the first)."""
         return self._counter
 
     @property

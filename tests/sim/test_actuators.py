@@ -8,15 +8,9 @@ import math
 import numpy as np
 import pytest
 
+from hal.codec import ControlCode, EmcyCode, NmtState
 from hal.description import RobotDescription
-from hal.sim.actuators import (
-    ActuatorBank,
-    ActuatorBankOptions,
-    ActuatorFaultKind,
-    ControlCode,
-    EmcyCode,
-    NmtState,
-)
+from hal.sim.actuators import ActuatorBank, ActuatorBankOptions, ActuatorFaultKind
 from hal.types import ErrorBits, JointMode, StatusBits
 
 DT = 0.0005
@@ -278,10 +272,10 @@ def test_invalid_command_rejected_and_counted(anymal: RobotDescription, field: s
     s = bank.state(2)
     assert s.counter == 3 and s.error == ErrorBits.COMMAND_INVALID
     assert bank.nmt_state(2) is NmtState.ENABLED
-    assert [(e.node_index, e.error_code) for e in bank.pending_emcy()] == [(2, EmcyCode.PROTOCOL)]
-    # a second bad one: counted, no second EMCY; a valid one clears the bit
+    assert bank.pending_emcy() == []  # no EMCY for a rejected command
+    # a second bad one: counted; a valid one clears the bit
     assert not bank.apply_command(2, bad, 0.01)
-    assert bank.invalid_commands[2] == 2 and bank.pending_emcy() == []
+    assert bank.invalid_commands[2] == 2 and bank.error[2] == ErrorBits.COMMAND_INVALID
     assert bank.apply_command(2, cmd(counter=5), 0.02)
     assert bank.error[2] == 0 and bank.counter[2] == 5
 
@@ -425,3 +419,25 @@ def test_bad_options_name_the_field(anymal: RobotDescription) -> None:
         ActuatorBankOptions(encoder_plausibility_rad=0.0)
     with pytest.raises(ValueError, match="dt_s"):
         ActuatorBank(anymal, 0.0)
+
+
+def test_decoded_codec_frames_drive_the_bank(anymal: RobotDescription) -> None:
+    from hal import codec
+
+    bank = ActuatorBank(anymal, DT)
+    ctl = codec.decode_control(codec.encode_control(int(ControlCode.ENABLE), 17))
+    bank.control(ctl.code, ctl.seq, 0.0, index=3)
+    assert bank.nmt_state(3) is NmtState.ENABLED and bank.control_seq[3] == 17
+    q_stand = float(anymal.q_stand_rad[3])
+    frame = codec.encode_command(int(JointMode.PVT), q_stand, 0.0, 4.0, 80.0, 2.0, 11)
+    assert bank.apply_command(3, codec.decode_command(frame), 0.0)
+    q = anymal.q_stand_rad.copy()
+    z = np.zeros(bank.n)
+    for k in range(60):
+        bank.step(q, z, k * DT)
+    s = bank.state(3)
+    assert s.counter == 11 and s.tau == pytest.approx(4.0, abs=0.04)
+    back = codec.decode_state(codec.encode_state(s.q, s.dq, s.tau, s.temperature_C, s.status,
+                                                 s.counter, s.error))
+    assert back.counter == 11 and back.status == StatusBits.ENABLED
+    assert back.q == pytest.approx(q_stand, abs=1e-4)

@@ -50,21 +50,27 @@ class SupportLP:
     Args:
         ray: add the two equality rows that pin F to a direction (for :meth:`ray`).
         time_limit_s: HiGHS time limit per LP [s].
+        reuse_basis: start each new configuration from the previous configuration's last
+            basis (same dimensions); consecutive control ticks then need few iterations.
     """
 
-    def __init__(self, ray: bool = False, time_limit_s: float = 5.0) -> None:
+    def __init__(self, ray: bool = False, time_limit_s: float = 5.0,
+                 reuse_basis: bool = True) -> None:
         self._h = hcore._Highs()
         h = self._h
         h.setOptionValue("output_flag", False)
         h.setOptionValue("presolve", "off")
         h.setOptionValue("solver", "simplex")
-        h.setOptionValue("simplex_strategy", 1)  # dual simplex
+        # Primal simplex: a changed objective keeps the previous basis primal feasible.
+        h.setOptionValue("simplex_strategy", 4)
+        h.setOptionValue("simplex_scale_strategy", 0)
         h.setOptionValue("time_limit", float(time_limit_s))
         self._ray = ray
         self._n_cols = 0
         self._n_rows = 0
         self._cost = np.zeros(3)
         self.lp_count = 0
+        self.reuse_basis = reuse_basis
 
     def load(self, prob: SufProblem) -> None:
         """Pass the constraints of ``prob`` (rows: 6 equalities, [2 ray rows], inequalities)."""
@@ -98,11 +104,17 @@ class SupportLP:
         col_lower[:3] = -prob.force_bound_N
         col_upper[:3] = prob.force_bound_N
         cost = np.zeros(n_cols)
+        # Same dimensions as the previous configuration: start from its last basis.
+        basis = None
+        if self.reuse_basis and (n_cols, n_rows) == (self._n_cols, self._n_rows):
+            basis = self._h.getBasis()
         st = self._h.passModel(
             n_cols, n_rows, a_value.size, 1, -1, 0.0, cost, col_lower, col_upper,
             lower, upper, a_start, a_index, a_value, np.zeros(n_cols, dtype=np.int32))
         if st == hcore.HighsStatus.kError:
             raise SolverError("HiGHS rejected the LP model")
+        if basis is not None and basis.valid:
+            self._h.setBasis(basis)
         self._n_cols = n_cols
         self._n_rows = n_rows
         self._cost[:] = 0.0

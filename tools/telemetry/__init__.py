@@ -1,0 +1,36 @@
+"""Live telemetry: the per-tick snapshot, its wire schema, and the non-blocking publisher.
+
+The control loop builds a :class:`TelemetrySnapshot` each tick and calls
+:meth:`TelemetryPublisher.enqueue`; a publisher thread serialises and puts it on Zenoh under
+``prong/<robot>/telemetry/<topic>``. See ``docs/telemetry.md`` for the wire schema.
+"""
+
+from tools.telemetry.publisher import PublisherConfig, PublisherStats, TelemetryPublisher
+from tools.telemetry.schema import (
+    SCHEMA_VERSION,
+    TOPICS,
+    Rfp,
+    SafetyEvent,
+    SchemaError,
+    TelemetrySnapshot,
+    TopicPolicy,
+    decode_message,
+    encode_message,
+    topic_key,
+)
+
+__all__ = [
+    "SCHEMA_VERSION",
+    "TOPICS",
+    "PublisherConfig",
+    "PublisherStats",
+    "Rfp",
+    "SafetyEvent",
+    "SchemaError",
+    "TelemetryPublisher",
+    "TelemetrySnapshot",
+    "TopicPolicy",
+    "decode_message",
+    "encode_message",
+    "topic_key",
+]

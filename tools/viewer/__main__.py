@@ -1,0 +1,7 @@
+"""``python -m tools.viewer``: see :mod:`tools.viewer.app`."""
+
+import sys
+
+from tools.viewer.app import main
+
+sys.exit(main())

@@ -1,0 +1,187 @@
+"""The viewer process: Zenoh subscriber -> Rerun (spawned viewer, web viewer, or .rrd file).
+
+``main(argv)`` parses arguments and calls :func:`run`. The process prepares a private Rerun
+state directory with analytics disabled before importing :mod:`rerun`, opens a Zenoh session
+(no scouting; ``--connect`` endpoints), and loops: poll the ring channel, log to Rerun. It
+ends on SIGINT/SIGTERM, after ``--duration`` seconds, or with ``--until-final`` when the
+publisher's final ``meta`` message arrives; it then prints its counters as one JSON line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger("tools.viewer")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Command-line arguments of the viewer."""
+    p = argparse.ArgumentParser(prog="python -m tools.viewer", description=__doc__)
+    p.add_argument("--robot", default="anymal_b", help="robot name in the key expressions")
+    p.add_argument("--description", default=None,
+                   help="robot description (deploy/robots/<name>.toml); default: --robot")
+    p.add_argument("--config", default=None, help="Zenoh JSON5 file (default deploy/zenoh/"
+                   "sim.json5)")
+    p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
+                   help="Zenoh endpoint of the robot, e.g. tcp/127.0.0.1:7447")
+    p.add_argument("--mode", default="client", choices=("peer", "client"),
+                   help="Zenoh session mode (default client)")
+    p.add_argument("--user", default=None, help="Zenoh usrpwd username")
+    p.add_argument("--password-file", default=None, help="file holding the password")
+    sink = p.add_mutually_exclusive_group(required=True)
+    sink.add_argument("--rrd", default=None, help="write the recording to this .rrd file")
+    sink.add_argument("--spawn", action="store_true", help="spawn a native Rerun viewer")
+    sink.add_argument("--serve-web", action="store_true",
+                      help="serve the web viewer on 127.0.0.1 (see --web-port)")
+    p.add_argument("--web-port", type=int, default=9090, help="web viewer HTTP port")
+    p.add_argument("--grpc-port", type=int, default=9876, help="Rerun gRPC port (--serve-web)")
+    p.add_argument("--model-rate-hz", type=float, default=50.0,
+                   help="rate of the 3-D robot, contacts and trajectory [Hz]")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many s")
+    p.add_argument("--until-final", action="store_true",
+                   help="stop when the publisher's final meta message arrives")
+    p.add_argument("--idle-timeout", type=float, default=None,
+                   help="with --until-final: also stop after this many s without data")
+    p.add_argument("--rerun-state-dir", default=None,
+                   help="private Rerun config/data dir (default: a temporary directory)")
+    p.add_argument("--ring", type=int, default=8192, help="subscriber ring length [samples]")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point; returns the process exit code (0 ok, 2 bad arguments/config)."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
+    stop = threading.Event()
+
+    def _on_signal(signum: int, _frame: Any) -> None:
+        stop.set()
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, _on_signal)
+        signal.signal(signal.SIGTERM, _on_signal)
+    with tempfile.TemporaryDirectory(prefix="prong-rerun-") as tmp:
+        state_dir = Path(args.rerun_state_dir or tmp)
+        from tools.viewer.rerun_env import prepare_rerun_environment
+
+        prepare_rerun_environment(state_dir)
+        summary = run(args, stop)
+    print(json.dumps(summary, sort_keys=True))
+    return 0
+
+
+def run(args: argparse.Namespace, stop: threading.Event) -> dict[str, Any]:
+    """Subscribe and log until ``stop`` is set or a stop condition holds; returns counters."""
+    import rerun as rr
+
+    from hal.description import load_description
+    from tools.telemetry.zenoh_config import load_config
+    from tools.viewer.rerun_log import RerunTelemetryLogger, blueprint
+
+    password = None
+    if args.password_file:
+        password = Path(args.password_file).read_text().strip()
+    conf = load_config(args.config, mode=args.mode, connect=args.connect, listen=[],
+                       user=args.user, password=password)
+    desc = load_description(args.description or args.robot)
+    rec = rr.RecordingStream(f"prong_{args.robot}")
+    children: list[subprocess.Popen[bytes]] = []
+    bp = blueprint()
+    if args.rrd:
+        rec.save(args.rrd, default_blueprint=bp)
+    elif args.spawn:
+        rec.spawn(default_blueprint=bp)
+    else:
+        # The CLI binds where we say (127.0.0.1); the SDK's serve_grpc would bind 0.0.0.0.
+        from tools.viewer.rerun_env import rerun_cli
+
+        web = subprocess.Popen([rerun_cli(), "--serve-web", "--bind", "127.0.0.1",
+                                "--port", str(args.grpc_port), "--web-viewer-port",
+                                str(args.web_port), "--hide-welcome-screen"],
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        children.append(web)
+        _wait_port("127.0.0.1", args.grpc_port, timeout_s=30.0)
+        rec.connect_grpc(f"rerun+http://127.0.0.1:{args.grpc_port}/proxy",
+                         default_blueprint=bp)
+    logger = RerunTelemetryLogger(rec, desc, model_rate_hz=args.model_rate_hz)
+    logger.log_static()
+    t0 = time.monotonic()
+    try:
+        summary = _loop(args, stop, conf, logger, t0)
+    finally:
+        rec.flush()
+        rec.disconnect()
+        for child in children:
+            child.terminate()
+            try:
+                child.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                child.kill()
+                child.wait(timeout=10)
+    return summary
+
+
+def _loop(args: argparse.Namespace, stop: threading.Event, conf: Any, logger: Any,
+          t0: float) -> dict[str, Any]:
+    import zenoh
+
+    from tools.telemetry.schema import META_TOPIC
+    from tools.viewer.receiver import TelemetryReceiver
+
+    last_data = t0
+    final = False
+    with zenoh.open(conf) as session:
+        receiver = TelemetryReceiver(session, args.robot, capacity=args.ring)
+        log.info("viewer subscribed to prong/%s/telemetry/** via %s", args.robot, args.connect)
+        try:
+            while not stop.is_set():
+                msgs = receiver.poll(timeout_s=0.05)
+                now = time.monotonic()
+                if msgs:
+                    last_data = now
+                    logger.log_many(msgs, receiver.tracker)
+                    final = final or any(m.topic == META_TOPIC and m.fields.get("final")
+                                         for m in msgs)
+                if args.until_final and final:
+                    break
+                if args.duration is not None and now - t0 >= args.duration:
+                    break
+                if (args.until_final and args.idle_timeout is not None
+                        and now - last_data >= args.idle_timeout):
+                    log.warning("no telemetry for %.1f s: stopping", args.idle_timeout)
+                    break
+        finally:
+            receiver.close()
+    summary = receiver.tracker.summary()
+    summary["logged"] = dict(logger.logged)
+    summary["final_received"] = final
+    return summary
+
+
+def _wait_port(host: str, port: int, timeout_s: float) -> None:
+    """Wait until a TCP port accepts connections, or raise TimeoutError after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with socket.socket() as s:
+            s.settimeout(0.5)
+            if s.connect_ex((host, port)) == 0:
+                return
+        time.sleep(0.1)
+    raise TimeoutError(f"rerun --serve-web did not open {host}:{port} within {timeout_s} s "
+                       "(is the port taken?)")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,51 @@
+"""Acceptance (hal): the driver against the sim bank over the in-process virtual bus, lockstep.
+
+The robot stands with joint PD and gravity feed-forward for 10 s; the base height stays within
+5 mm of where it settles.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hal.driver import ActuatorDriver
+from hal.sim.bank import BankConfig
+from hal.types import JointCommand
+from tests.integration.helpers import sim_bank_thread
+from wbc.joint_pd import JointPdStand
+from wbc.model import build_model
+
+RATE_HZ = 400.0
+
+
+@pytest.mark.slow
+def test_stand_10s_with_joint_pd_over_virtual_can(anymal) -> None:
+    rm = build_model(anymal)
+    q_ref = rm.stand_at_height(anymal.stand_base_height_m)
+    ctrl = JointPdStand(rm, q_ref, list(rm.foot_contact_frame_ids))
+    cfg = BankConfig(mode="lockstep", control_rate_hz=RATE_HZ,
+                     initial_base_height_m=float(q_ref[2]) + 0.002,
+                     initial_q_joints_rad=tuple(q_ref[7:]))
+    with sim_bank_thread(anymal, cfg) as sim:
+        drv = ActuatorDriver(anymal, sim.driver_buses)
+        drv.receive(timeout_s=1.0)
+        drv.send(JointCommand.damping(anymal.n_joints))
+        drv.enable(timeout_s=2.0)
+        heights = []
+        for k in range(int(10.0 * RATE_HZ)):
+            state, imu = drv.receive(timeout_s=1.0)
+            assert np.all(state.age_s < 0.5)
+            heights.append(sim.bank.q_pin()[2])
+            drv.send(ctrl.command(state))
+        drv.send_stop()
+        counters = drv.counters.as_dict()
+    h = np.array(heights)
+    settled = h[int(1.0 * RATE_HZ):]  # after 1 s
+    assert settled.max() - settled.min() < 0.005, (settled.min(), settled.max())
+    assert abs(settled.mean() - q_ref[2]) < 0.01
+    assert counters["lost"] == 0
+    assert counters["malformed"] == 0
+    assert counters["state_frames"] >= 12 * 4000
+    assert sim.bank.counters.lockstep_timeouts == 0
+    assert imu.stamp_s > 0 and abs(np.linalg.norm(imu.quat_xyzw) - 1) < 1e-3

@@ -184,11 +184,12 @@ class AffineSolver(_ConicBase):
         return A, b, cones, n
 
     def _worst_direction(self, rows: RobustRows, x: FloatArray, z: FloatArray) -> FloatArray:
-        # The active cone with the largest dual carries the worst u: u* = −(cone vector)/‖·‖.
+        # Cone i holds s = (b_i − a_zi·z0, c_i); its dual is ∝ (‖c_i‖, −c_i) when active, and
+        # the worst u of row i is c_i/‖c_i‖. Take the active cone with the largest dual.
         p = rows.b.shape[0]
         zz = z[2:].reshape(p, 4)
         i = int(np.argmax(zz[:, 0]))
-        v = zz[i, 1:]
+        v = -zz[i, 1:]
         nv = np.linalg.norm(v)
         return v / nv if nv > 0 else np.array([0.0, 0.0, -1.0])
 

@@ -67,8 +67,10 @@ class Case:
         return self.builder().build(self.q, self.v, self.a)
 
 
-def _vector(data: Mapping[str, Any], key: str, n: int, unit: str) -> FloatArray:
+def _vector(data: Mapping[str, Any], key: str, n: int, unit: str,
+            where: str = "") -> FloatArray:
     v = data[key]
+    key = f"{where}.{key}" if where else key
     if not isinstance(v, list) or any(isinstance(x, bool) or not isinstance(x, int | float)
                                       for x in v):
         raise SufInputError(f"{key}: expected a list of {n} numbers [{unit}]")
@@ -121,10 +123,10 @@ def parse_case(data: Any) -> Case:
         parent = c["parent"]
         if not isinstance(parent, str) or not model.existFrame(parent):
             raise SufInputError(f"{where}.parent: unknown frame {parent!r} in {urdf}")
-        pos = _vector(c, "position", 3, "m")
+        pos = _vector(c, "position", 3, "m", where)
         normal = np.array([0.0, 0.0, 1.0])
         if "normal" in c:
-            normal = _vector(c, "normal", 3, "-")
+            normal = _vector(c, "normal", 3, "-", where)
             nn = float(np.linalg.norm(normal))
             if not math.isclose(nn, 1.0, abs_tol=1e-6):
                 raise SufInputError(f"{where}.normal: must be a unit vector, norm {nn:.6g}")

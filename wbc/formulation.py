@@ -1,0 +1,355 @@
+"""Stack tasks and contacts into the five priority levels of the paper's controller (Sec. VI).
+
+1. dynamic feasibility: floating-base EoM rows and contact acceleration constraints
+   (equalities, feet and prongs in one augmented contact Jacobian); friction pyramids,
+   unilateral / bounded normal forces and torque bounds (inequalities);
+2. torso angular acceleration; 3. torso linear acceleration (no freedom left when both prongs
+   touch); 4. swing-foot accelerations; 5. torque minimisation + contact-force regularisation.
+
+A phase is data: a list of :class:`~wbc.tasks.Contact` and the tasks of levels 2–5. The
+hierarchy is solved by :class:`wbc.hqp.HqpSolver` (build here, solve there, as pink does).
+
+Typical tick::
+
+    terms = compute_terms(model, data, q, v)
+    layout = VariableLayout(model.nv, len(contacts))
+    tasks = [[base_angular_acceleration_task(...)], [base_linear_acceleration_task(...)],
+             [swing_foot_task(...) for each swing foot], []]
+    problem = builder.build(data, q, v, contacts, tasks, terms)
+    solution = solver.solve(problem)
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+
+from wbc.errors import NonFiniteInput
+from wbc.tasks import (
+    Contact,
+    DynamicsTerms,
+    Task,
+    VariableLayout,
+    contact_force_regularisation_task,
+    even_normal_force_reference,
+    friction_block,
+    torque_map,
+)
+
+FloatArray = npt.NDArray[np.float64]
+
+LEVEL_NAMES = (
+    "dynamic_feasibility",
+    "torso_angular",
+    "torso_linear",
+    "swing_feet",
+    "torque_min",
+)
+"""Names of the five levels, highest priority first."""
+
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+@dataclass(frozen=True)
+class Level:
+    """One priority level: minimise ``‖w ∘ (A x − b)‖²`` subject to ``l ≤ C x ≤ u``.
+
+    At level 0 (dynamic feasibility) both are hard: ``A x = b`` (in the least-squares sense if
+    inconsistent) and ``l ≤ C x ≤ u``. At lower levels the inequalities are soft (slack
+    variables, fixed once the level is solved) and every level-0 inequality stays hard.
+
+    Attributes:
+        name: Level name.
+        A, b, w: Stacked equality rows of the level's tasks, with per-row weights.
+        C, l, u: Stacked inequality rows (±inf allowed in l, u).
+        task_names: Names of the tasks, in row order.
+        eq_rows, in_rows: Row range of each task in A and in C (``(start, stop)`` pairs).
+    """
+
+    name: str
+    A: FloatArray
+    b: FloatArray
+    w: FloatArray
+    C: FloatArray
+    l: FloatArray
+    u: FloatArray
+    task_names: tuple[str, ...] = ()
+    eq_rows: tuple[tuple[int, int], ...] = ()
+    in_rows: tuple[tuple[int, int], ...] = ()
+
+    @property
+    def n_eq(self) -> int:
+        """Number of equality rows."""
+        return int(self.A.shape[0])
+
+    @property
+    def n_in(self) -> int:
+        """Number of inequality rows."""
+        return int(self.C.shape[0])
+
+    @classmethod
+    def from_tasks(cls, name: str, tasks: Sequence[Task], n: int) -> Level:
+        """Stack tasks (in order) into one level of an n-variable problem."""
+        for t in tasks:
+            if t.A.shape[1] != n:
+                raise ValueError(
+                    f"level {name!r}: task {t.name!r} has {t.A.shape[1]} columns, "
+                    f"the decision vector has {n}"
+                )
+        eq_rows: list[tuple[int, int]] = []
+        in_rows: list[tuple[int, int]] = []
+        me = mi = 0
+        for t in tasks:
+            eq_rows.append((me, me + t.n_eq))
+            in_rows.append((mi, mi + t.n_in))
+            me += t.n_eq
+            mi += t.n_in
+        if len(tasks) == 1:
+            t = tasks[0]
+            A, b, w, C, lo, up = t.A, t.b, t.weight, t.C, t.l, t.u
+        elif tasks:
+            A = np.concatenate([t.A for t in tasks])
+            b = np.concatenate([t.b for t in tasks])
+            w = np.concatenate([t.weight for t in tasks])
+            C = np.concatenate([t.C for t in tasks])
+            lo = np.concatenate([t.l for t in tasks])
+            up = np.concatenate([t.u for t in tasks])
+        else:
+            A, C = np.zeros((0, n)), np.zeros((0, n))
+            b = w = lo = up = np.zeros(0)
+        return cls(name, A, b, w, C, lo, up, tuple(t.name for t in tasks), tuple(eq_rows),
+                   tuple(in_rows))
+
+
+@dataclass(frozen=True)
+class WbcProblem:
+    """The hierarchy of one tick, ready for :meth:`wbc.hqp.HqpSolver.solve`.
+
+    Attributes:
+        levels: The five levels (index 0 = dynamic feasibility).
+        layout: Layout of x = (q̈, λ).
+        contacts: Active contacts, in the order of λ.
+        torque_map: T (na × n): joint torques ``τ = T x + t0`` [N·m].
+        torque_offset: t0 (na,) [N·m].
+        q, v: The state the problem was built at (pinocchio convention).
+    """
+
+    levels: tuple[Level, ...]
+    layout: VariableLayout
+    contacts: tuple[Contact, ...]
+    torque_map: FloatArray
+    torque_offset: FloatArray
+    q: FloatArray
+    v: FloatArray
+
+
+@dataclass(frozen=True)
+class Regularisation:
+    """Level-5 weights.
+
+    Attributes:
+        torque_weight: Row weight of each joint torque [1/(N·m)] (scalar or per joint).
+        force_weight: Row weight of the contact-force regularisation [1/N] (PITFALLS: needed
+            against internal forces; small so that torques still dominate).
+        force_ref_N: Reference contact forces (3k,) world [N]; None shares the robot's weight
+            evenly along the contact normals (respecting each contact's fz_max_N).
+    """
+
+    torque_weight: FloatArray | float = 1.0
+    force_weight: FloatArray | float = 0.1
+    force_ref_N: FloatArray | None = None
+
+
+def _check_finite(name: str, arr: FloatArray) -> None:
+    if not math.isfinite(float(np.sum(arr))):
+        bad = np.flatnonzero(~np.isfinite(np.asarray(arr, float)))
+        if bad.size:
+            raise NonFiniteInput(name, f"entries {bad[:6].tolist()}")
+
+
+class LevelBuilder:
+    """Builds :class:`WbcProblem` s for one robot model; caches what is constant per contact set.
+
+    Args:
+        model: pinocchio model (free-flyer root).
+        tau_max_Nm: Torque bound per actuated joint (nv − 6,) [N·m].
+        mu: Default friction coefficient (contacts may override).
+        regularisation: Level-5 weights.
+    """
+
+    def __init__(
+        self,
+        model: pin.Model,
+        tau_max_Nm: FloatArray,
+        mu: float,
+        regularisation: Regularisation | None = None,
+    ) -> None:
+        tau_max = np.asarray(tau_max_Nm, dtype=float).reshape(-1)
+        if tau_max.shape != (model.nv - 6,):
+            raise ValueError(
+                f"tau_max_Nm has {tau_max.shape[0]} entries, the model has {model.nv - 6} "
+                "actuated joints"
+            )
+        _check_finite("tau_max_Nm", tau_max)
+        if np.any(tau_max <= 0.0):
+            raise ValueError("tau_max_Nm must be > 0 [N·m] for every joint")
+        if not (math.isfinite(mu) and mu > 0.0):
+            raise ValueError(f"mu must be finite and > 0, got {mu}")
+        self.model = model
+        self.tau_max_Nm = tau_max
+        self.mu = float(mu)
+        self.regularisation = regularisation if regularisation is not None else Regularisation()
+        self.weight_N = float(sum(inertia.mass for inertia in model.inertias)) * float(
+            np.linalg.norm(model.gravity.linear)
+        )
+        self._friction_cache: dict[tuple[object, ...], tuple[FloatArray, FloatArray,
+                                                               FloatArray]] = {}
+
+    def _friction_rows(self, contacts: Sequence[Contact]) -> tuple[FloatArray, FloatArray,
+                                                                  FloatArray]:
+        """λ-columns of the friction rows (5k × 3k) and their bounds, cached per contact set."""
+        key = tuple(
+            (c.name, c.mu, c.fz_min_N, c.fz_max_N, *c.normal_world.tolist()) for c in contacts
+        )
+        hit = self._friction_cache.get(key)
+        if hit is not None:
+            return hit
+        k = len(contacts)
+        G = np.zeros((5 * k, 3 * k))
+        lo = np.empty(5 * k)
+        up = np.empty(5 * k)
+        for i, c in enumerate(contacts):
+            Gi, li, ui = friction_block(c, self.mu)
+            G[5 * i : 5 * i + 5, 3 * i : 3 * i + 3] = Gi
+            lo[5 * i : 5 * i + 5] = li
+            up[5 * i : 5 * i + 5] = ui
+        if len(self._friction_cache) > 64:
+            self._friction_cache.clear()
+        self._friction_cache[key] = (G, lo, up)
+        return G, lo, up
+
+    def build(
+        self,
+        data: pin.Data,
+        q: FloatArray,
+        v: FloatArray,
+        contacts: Sequence[Contact],
+        tasks_by_level: Sequence[Sequence[Task]],
+        terms: DynamicsTerms,
+    ) -> WbcProblem:
+        """Build the five levels at (q, v).
+
+        Precondition: :func:`wbc.tasks.compute_terms` ran on ``data`` at (q, v) and returned
+        ``terms``; the tasks were built from the same data with
+        ``VariableLayout(model.nv, len(contacts))``.
+
+        Args:
+            data: pinocchio data after compute_terms.
+            q, v: The state (checked for NaN/inf, kept in the problem).
+            contacts: Active contacts (feet and prongs), in the order of λ.
+            tasks_by_level: Four task lists for levels 2–5 (torso angular, torso linear, swing
+                feet, extra level-5 tasks). The torque-minimisation and force-regularisation
+                tasks of level 5 are added here.
+            terms: Mass matrix and non-linear effects at (q, v).
+
+        Raises:
+            NonFiniteInput: q or v not finite.
+            ValueError: wrong number of task levels or task sizes.
+        """
+        _check_finite("q", q)
+        _check_finite("v", v)
+        if len(tasks_by_level) != 4:
+            raise ValueError(
+                f"tasks_by_level must hold 4 lists (levels 2–5: {', '.join(LEVEL_NAMES[1:])}), "
+                f"got {len(tasks_by_level)}"
+            )
+        model = self.model
+        nv = model.nv
+        k = len(contacts)
+        layout = VariableLayout(nv, k)
+        n = layout.n
+        na = nv - 6
+
+        # Augmented contact Jacobian (feet and prongs) and drift, world linear rows.
+        J_c = np.empty((3 * k, nv))
+        drift = np.empty(3 * k)
+        for i, c in enumerate(contacts):
+            J_c[3 * i : 3 * i + 3] = pin.getFrameJacobian(model, data, c.frame_id, _LWA)[:3]
+            drift[3 * i : 3 * i + 3] = pin.getFrameClassicalAcceleration(
+                model, data, c.frame_id, _LWA
+            ).linear
+        M, h = terms.M, terms.h
+
+        # Level 1 equalities: [M_u, -J_cu^T] x = -h_u ; [J_c, 0] x = -J̇_c q̇.
+        A1 = np.zeros((6 + 3 * k, n))
+        A1[:6, :nv] = M[:6]
+        A1[:6, nv:] = -J_c[:, :6].T
+        A1[6:, :nv] = J_c
+        b1 = np.empty(6 + 3 * k)
+        b1[:6] = -h[:6]
+        b1[6:] = -drift
+
+        # Level 1 inequalities: friction / normal-force rows then torque bounds.
+        T, t0 = torque_map(terms, J_c, layout)
+        G, gl, gu = self._friction_rows(contacts)
+        C1 = np.zeros((5 * k + na, n))
+        C1[: 5 * k, nv:] = G
+        C1[5 * k :] = T
+        l1 = np.empty(5 * k + na)
+        u1 = np.empty(5 * k + na)
+        l1[: 5 * k] = gl
+        u1[: 5 * k] = gu
+        l1[5 * k :] = -self.tau_max_Nm - t0
+        u1[5 * k :] = self.tau_max_Nm - t0
+        level1 = Level(
+            LEVEL_NAMES[0], A1, b1, np.ones(6 + 3 * k), C1, l1, u1,
+            ("eom_floating", "contact_accel", "friction", "torque_limits"),
+            ((0, 6), (6, 6 + 3 * k), (0, 0), (0, 0)),
+            ((0, 0), (0, 0), (0, 5 * k), (5 * k, 5 * k + na)),
+        )
+
+        # Level 5: torque minimisation + force regularisation + extra tasks.
+        reg = self.regularisation
+        tw = reg.torque_weight
+        torque_task = Task.equality(
+            "torque_min", T, -t0, np.full(na, float(tw)) if np.isscalar(tw) else np.asarray(tw)
+        )
+        force_ref = (
+            even_normal_force_reference(contacts, self.weight_N)
+            if reg.force_ref_N is None
+            else np.asarray(reg.force_ref_N, float)
+        )
+        if force_ref.shape != (3 * k,):
+            raise ValueError(f"force_ref_N must have {3 * k} entries (3 per contact)")
+        force_task = contact_force_regularisation_task(layout, force_ref, reg.force_weight)
+
+        levels = [level1]
+        for i, tasks in enumerate(tasks_by_level[:3]):
+            levels.append(Level.from_tasks(LEVEL_NAMES[i + 1], tasks, n))
+        levels.append(
+            Level.from_tasks(LEVEL_NAMES[4], [torque_task, force_task, *tasks_by_level[3]], n)
+        )
+        return WbcProblem(tuple(levels), layout, tuple(contacts), T, t0, q, v)
+
+
+def build_levels(
+    model: pin.Model,
+    data: pin.Data,
+    q: FloatArray,
+    v: FloatArray,
+    contacts: Sequence[Contact],
+    tasks_by_level: Sequence[Sequence[Task]],
+    tau_max: FloatArray,
+    mu: float,
+    terms: DynamicsTerms,
+    regularisation: Regularisation | None = None,
+) -> WbcProblem:
+    """One-shot form of :meth:`LevelBuilder.build` (a loop should keep one LevelBuilder)."""
+    return LevelBuilder(model, tau_max, mu, regularisation).build(
+        data, q, v, contacts, tasks_by_level, terms
+    )

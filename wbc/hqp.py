@@ -1,0 +1,641 @@
+"""Strict lexicographic hierarchical QP (HQP) solver for the whole-body controller.
+
+Scheme (PITFALLS "WBC", measured on this project):
+
+1. Level 0's equalities (floating-base EoM, contact accelerations; feet and prongs together are
+   linearly dependent) are solved once with a rank-revealing QR: a particular solution ``x0``
+   (least squares, minimum norm) and an orthonormal basis ``Z`` of the remaining freedom.
+2. Each lower level is a small dense problem in ``x = x0 + Z z``:
+   ``min ‖w ∘ (A (x0 + Z z) − b)‖² (+ ‖s‖²)`` subject to EVERY level-0 inequality (friction,
+   unilateral / bounded normal forces, torque bounds) as a hard inequality, the fixed slacks
+   of higher levels' inequalities, and the level's own inequalities relaxed by slacks s.
+   First the unconstrained least-squares optimum is tried (it is exact when it satisfies the
+   hard constraints and the level's inequalities); otherwise the QP backend (proxsuite or
+   DAQP) solves it, warm-started from the previous tick.
+3. After a level its achieved values are fixed: ``x0 ← x0 + Z z*``, ``Z ← Z N`` with N a basis
+   of the null space of ``A Z``, and its slacks become fixed bounds. The achieved task value
+   and slacks of a convex level are unique, so this is exactly the optimal set.
+4. A level whose task cannot move in the remaining freedom (``‖A Z‖ ≈ 0``, e.g. torso linear
+   acceleration with both prongs down) is skipped with status ``no_freedom``.
+
+Every QP status is checked and the final x is verified against level 0 (finite, inequalities
+within tolerance); on failure a :class:`~wbc.errors.SolverError` carrying the failing level's QP
+is raised, never a partial solution. NaN/inf inputs raise :class:`~wbc.errors.NonFiniteInput`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal, Protocol
+
+import numpy as np
+import numpy.typing as npt
+from scipy.linalg import lapack
+
+from wbc.errors import (
+    FailedQp,
+    InfeasibleProblem,
+    NonFiniteInput,
+    SolveContext,
+    SolverError,
+)
+from wbc.formulation import Level, WbcProblem
+
+FloatArray = npt.NDArray[np.float64]
+Backend = Literal["proxsuite", "daqp"]
+
+_geqp3 = lapack.dgeqp3
+_orgqr = lapack.dorgqr
+_trtrs = lapack.dtrtrs
+_potrf = lapack.dpotrf
+_potrs = lapack.dpotrs
+_perf = time.perf_counter
+
+
+# --------------------------------------------------------------------------------------------
+# Results
+
+
+@dataclass(frozen=True)
+class LevelReport:
+    """Outcome of one level.
+
+    Attributes:
+        name: Level name.
+        status: ``"solved_ls"`` (least-squares optimum was feasible), ``"solved_qp"`` (QP
+            backend), ``"no_freedom"`` (task cannot move in the remaining freedom; skipped),
+            ``"empty"`` (no rows), ``"equalities"`` (level 0's equality solve).
+        n_free: Dimension of the freedom left when the level started.
+        rank: Rank of the level's equality rows in that freedom.
+        residual: ``‖w ∘ (A x − b)‖`` at the final x (task units).
+        violation: Largest violation of the level's inequalities at the final x (≥ 0).
+        time_s: Wall time spent on the level [s].
+        iterations: QP iterations (0 without a QP).
+    """
+
+    name: str
+    status: str
+    n_free: int
+    rank: int
+    residual: float
+    violation: float
+    time_s: float
+    iterations: int
+
+
+@dataclass(frozen=True)
+class HqpSolution:
+    """Solution of a hierarchy.
+
+    Attributes:
+        x: Decision vector (q̈, λ).
+        qdd: Generalised acceleration (nv,) [m/s², rad/s²] (base part in the base frame).
+        forces: Contact forces (k × 3), world frame [N], in contact order.
+        tau: Joint torques (na,) [N·m] (empty when solved from bare levels).
+        levels: One :class:`LevelReport` per level.
+        solve_time_s: Total wall time of :meth:`HqpSolver.solve` [s].
+        backend: QP backend used for levels that needed a QP.
+    """
+
+    x: FloatArray
+    qdd: FloatArray
+    forces: FloatArray
+    tau: FloatArray
+    levels: tuple[LevelReport, ...]
+    solve_time_s: float
+    backend: str
+
+    def no_freedom_levels(self) -> tuple[int, ...]:
+        """Indices of the levels skipped because no freedom was left."""
+        return tuple(i for i, r in enumerate(self.levels) if r.status == "no_freedom")
+
+
+# --------------------------------------------------------------------------------------------
+# Linear algebra
+
+
+def ls_nullspace(M: FloatArray, r: FloatArray, rtol: float) -> tuple[FloatArray, FloatArray, int]:
+    """Minimum-norm least-squares solution of ``M z ≈ r`` and a null-space basis of M.
+
+    Rank-revealing QR with column pivoting of Mᵀ (LAPACK dgeqp3): ``Mᵀ Π = Q R``; the rank is
+    the number of ``|R_ii| > rtol · |R_00|``.
+
+    Returns:
+        z: (n,) minimum-norm least-squares solution.
+        N: (n × (n − rank)) orthonormal basis of the null space of M.
+        rank: Numerical rank of M.
+    """
+    m, n = M.shape
+    if m == 0 or n == 0:
+        return np.zeros(n), np.eye(n), 0
+    qr, jpvt, tau, _, info = _geqp3(M.T)
+    if info != 0:
+        raise FloatingPointError(f"dgeqp3 failed (info {info})")
+    k = min(m, n)
+    d = np.abs(qr.diagonal())
+    dmax = float(d[0])
+    if not math.isfinite(dmax):
+        raise FloatingPointError("non-finite matrix in the null-space computation")
+    rank = int(np.count_nonzero(d > rtol * dmax)) if dmax > 0.0 else 0
+    if m >= n:
+        a = qr[:, :n]
+    else:
+        a = np.zeros((n, n), order="F")
+        a[:, :m] = qr
+    Q, _, info = _orgqr(a, tau[:k])
+    if info != 0:
+        raise FloatingPointError(f"dorgqr failed (info {info})")
+    if rank == 0:
+        return np.zeros(n), Q, 0
+    c = r[jpvt - 1]
+    if rank == m:
+        # Square, full row rank: R^T y = c (R upper triangular m × m).
+        y, info = _trtrs(qr[:m, :m], c, lower=0, trans=1)
+    else:
+        Rk = np.triu(qr[:rank, :])
+        G, info = _potrf(Rk @ Rk.T, lower=0)
+        if info == 0:
+            y, info = _potrs(G, Rk @ c, lower=0)
+    if info != 0:
+        raise FloatingPointError(f"least-squares solve failed (info {info})")
+    return Q[:, :rank] @ y, Q[:, rank:], rank
+
+
+# --------------------------------------------------------------------------------------------
+# QP backends
+
+
+@dataclass(frozen=True)
+class QpResult:
+    """Result of one backend solve: primal z, status text, success, infeasibility, iterations."""
+
+    z: FloatArray
+    status: str
+    ok: bool
+    infeasible: bool
+    iterations: int
+
+
+class QpBackend(Protocol):
+    """A dense QP solver ``min ½zᵀHz + gᵀz s.t. l ≤ Cz ≤ u`` reused across ticks by key."""
+
+    name: str
+
+    def solve(
+        self,
+        key: tuple[int, int, int],
+        H: FloatArray,
+        g: FloatArray,
+        C: FloatArray,
+        l: FloatArray,
+        u: FloatArray,
+        z_guess: FloatArray | None,
+    ) -> QpResult:
+        """Solve; ``key`` = (level, n, rows) selects the preallocated workspace."""
+        ...
+
+
+class ProxsuiteBackend:
+    """proxsuite dense QPs, one allocated per (level, size) and warm-started every tick.
+
+    Args:
+        max_iter: Iteration cap per solve.
+        eps_abs: Absolute tolerance.
+        update_preconditioner: Recompute the preconditioner on every update (PITFALLS:
+            170–250 µs more per tick; off by default, computed at first init only).
+    """
+
+    name = "proxsuite"
+
+    def __init__(
+        self, max_iter: int = 300, eps_abs: float = 1e-9, update_preconditioner: bool = False
+    ) -> None:
+        from proxsuite import proxqp
+
+        self._proxqp = proxqp
+        self._solved = proxqp.QPSolverOutput.PROXQP_SOLVED
+        self._infeasible = proxqp.QPSolverOutput.PROXQP_PRIMAL_INFEASIBLE
+        self.max_iter = int(max_iter)
+        self.eps_abs = float(eps_abs)
+        self.update_preconditioner = bool(update_preconditioner)
+        self._qps: dict[tuple[int, int, int], object] = {}
+        self._duals: dict[tuple[int, int, int], FloatArray] = {}
+
+    def solve(
+        self,
+        key: tuple[int, int, int],
+        H: FloatArray,
+        g: FloatArray,
+        C: FloatArray,
+        l: FloatArray,
+        u: FloatArray,
+        z_guess: FloatArray | None,
+    ) -> QpResult:
+        """Solve one level's QP (see :class:`QpBackend`)."""
+        qp = self._qps.get(key)
+        n, p = H.shape[0], C.shape[0]
+        if qp is None:
+            qp = self._proxqp.dense.QP(n, 0, p)
+            s = qp.settings  # type: ignore[attr-defined]
+            s.eps_abs = self.eps_abs
+            s.eps_rel = 0.0
+            s.max_iter = self.max_iter
+            s.verbose = False
+            s.initial_guess = self._proxqp.InitialGuess.WARM_START
+            qp.init(H, g, None, None, C, l, u, compute_preconditioner=True)  # type: ignore[attr-defined]
+            self._qps[key] = qp
+        else:
+            qp.update(H, g, None, None, C, l, u,  # type: ignore[attr-defined]
+                      update_preconditioner=self.update_preconditioner)
+        qp.solve(z_guess, None, self._duals.get(key))  # type: ignore[attr-defined]
+        res = qp.results  # type: ignore[attr-defined]
+        status = res.info.status
+        z = np.array(res.x)
+        ok = status == self._solved and math.isfinite(float(z.sum()))
+        if ok:
+            self._duals[key] = np.array(res.z)
+        else:
+            self._duals.pop(key, None)
+        return QpResult(z, str(status).split(".")[-1], ok, status == self._infeasible,
+                        int(res.info.iter))
+
+
+class DaqpBackend:
+    """DAQP (dual active set) with one workspace per (level, size), reusing its active set.
+
+    Args:
+        iter_limit: Iteration cap per solve.
+        time_limit_s: Time cap per solve [s] (0 disables).
+        primal_tol: Primal feasibility tolerance.
+    """
+
+    name = "daqp"
+    _INF = 1e30
+
+    def __init__(
+        self, iter_limit: int = 1000, time_limit_s: float = 5e-3, primal_tol: float = 1e-9
+    ) -> None:
+        import daqp
+
+        self._daqp = daqp
+        self.settings = {
+            "iter_limit": int(iter_limit),
+            "time_limit": float(time_limit_s),
+            "primal_tol": float(primal_tol),
+            "eps_prox": 0.0,
+        }
+        self._models: dict[tuple[int, int, int], object] = {}
+
+    def solve(
+        self,
+        key: tuple[int, int, int],
+        H: FloatArray,
+        g: FloatArray,
+        C: FloatArray,
+        l: FloatArray,
+        u: FloatArray,
+        z_guess: FloatArray | None,
+    ) -> QpResult:
+        """Solve one level's QP (see :class:`QpBackend`)."""
+        inf = self._INF
+        lo = np.maximum(l, -inf)
+        up = np.minimum(u, inf)
+        Cc = np.ascontiguousarray(C)
+        model = self._models.get(key)
+        if model is None:
+            model = self._daqp.Model()
+            model.setup(H, g, Cc, up, lo)  # type: ignore[attr-defined]
+            model.settings = self.settings  # type: ignore[attr-defined]
+            self._models[key] = model
+        else:
+            flag = model.update(H=H, f=g, A=Cc, bupper=up, blower=lo)  # type: ignore[attr-defined]
+            if flag < 0:
+                model = self._daqp.Model()
+                model.setup(H, g, Cc, up, lo)  # type: ignore[attr-defined]
+                model.settings = self.settings  # type: ignore[attr-defined]
+                self._models[key] = model
+        z, _fval, exitflag, info = model.solve()  # type: ignore[attr-defined]
+        z = np.array(z)
+        ok = exitflag in (1, 2) and math.isfinite(float(z.sum()))
+        if not ok:
+            self._models.pop(key, None)  # drop a possibly bad working set
+        return QpResult(z, f"DAQP_EXITFLAG_{exitflag}", ok, exitflag == -1,
+                        int(info.get("iterations", 0)))
+
+
+# --------------------------------------------------------------------------------------------
+# The solver
+
+
+def _first_non_finite(levels: Sequence[Level]) -> str | None:
+    """Name the first NaN/inf field of the levels (NaN only for the bounds l, u)."""
+    for i, lv in enumerate(levels):
+        for fname in ("A", "b", "w", "C"):
+            arr = getattr(lv, fname)
+            if arr.size and not np.isfinite(arr).all():
+                return f"level {i} ({lv.name}).{fname}{_task_of(lv, fname, arr)}"
+        for fname in ("l", "u"):
+            arr = getattr(lv, fname)
+            if arr.size and np.isnan(arr).any():
+                return f"level {i} ({lv.name}).{fname}{_task_of(lv, fname, arr)}"
+        if lv.l.size and ((lv.l == math.inf).any() or (lv.u == -math.inf).any()):
+            return f"level {i} ({lv.name}).l/u (infinite bound of the wrong sign)"
+    return None
+
+
+def _task_of(lv: Level, fname: str, arr: FloatArray) -> str:
+    bad = np.isnan(arr) if fname in ("l", "u") else ~np.isfinite(arr)
+    rows = np.flatnonzero(bad.any(axis=1) if arr.ndim == 2 else bad)
+    if rows.size == 0:
+        return ""
+    row = int(rows[0])
+    spans = lv.in_rows if fname in ("C", "l", "u") else lv.eq_rows
+    for name, (a, b) in zip(lv.task_names, spans, strict=False):
+        if a <= row < b:
+            return f" (task {name!r}, row {row - a})"
+    return f" (row {row})"
+
+
+class HqpSolver:
+    """Strict lexicographic HQP over :class:`~wbc.formulation.Level` s (see module docstring).
+
+    Args:
+        backend: ``"proxsuite"`` or ``"daqp"`` (or a :class:`QpBackend` instance).
+        rank_rtol: Relative rank tolerance of the rank-revealing QR.
+        freedom_atol: A level is skipped when ``max |A Z| ≤ freedom_atol`` (no freedom).
+        feas_tol: Absolute tolerance on hard inequalities [N, N·m] when verifying solutions.
+        regularisation: Relative Tikhonov term added to each reduced Hessian (keeps the QP
+            strictly convex; the level's achieved value changes by O(regularisation)).
+        ls_first: Try the least-squares optimum before calling the QP backend.
+    """
+
+    def __init__(
+        self,
+        backend: Backend | QpBackend = "proxsuite",
+        *,
+        rank_rtol: float = 1e-9,
+        freedom_atol: float = 1e-9,
+        feas_tol: float = 1e-6,
+        regularisation: float = 1e-10,
+        ls_first: bool = True,
+    ) -> None:
+        if isinstance(backend, str):
+            if backend == "proxsuite":
+                self.backend: QpBackend = ProxsuiteBackend()
+            elif backend == "daqp":
+                self.backend = DaqpBackend()
+            else:
+                raise ValueError(f"backend must be 'proxsuite' or 'daqp', got {backend!r}")
+        else:
+            self.backend = backend
+        self.rank_rtol = float(rank_rtol)
+        self.freedom_atol = float(freedom_atol)
+        self.feas_tol = float(feas_tol)
+        self.regularisation = float(regularisation)
+        self.ls_first = bool(ls_first)
+        self._x_prev: dict[int, FloatArray] = {}
+
+    # ----------------------------------------------------------------------------------------
+
+    def solve(self, problem: WbcProblem | Sequence[Level]) -> HqpSolution:
+        """Solve the hierarchy; raises instead of returning anything from a failed solve.
+
+        Raises:
+            NonFiniteInput: a level contains NaN/inf (NaN for bounds).
+            InfeasibleProblem: level 0's inequalities cannot hold.
+            SolverError: a QP failed or the result does not satisfy level 0.
+        """
+        t_start = _perf()
+        if isinstance(problem, WbcProblem):
+            levels = problem.levels
+        else:
+            levels = tuple(problem)
+        if not levels:
+            raise ValueError("solve needs at least one level")
+        try:
+            x, reports = self._solve_levels(levels, problem)
+        except SolverError:
+            raise
+        except (FloatingPointError, np.linalg.LinAlgError, ValueError) as exc:
+            self._raise_non_finite(levels, problem)
+            raise SolverError(
+                f"numerical failure: {exc}", level_index=-1, level_name="?", status="LINALG",
+                context=_context(problem),
+            ) from exc
+        total = _perf() - t_start
+        if isinstance(problem, WbcProblem):
+            lay = problem.layout
+            qdd = x[: lay.nv]
+            forces = x[lay.nv :].reshape(lay.n_contacts, 3)
+            tau = problem.torque_map @ x + problem.torque_offset
+        else:
+            qdd, forces, tau = x, np.zeros((0, 3)), np.zeros(0)
+        return HqpSolution(x, qdd, forces, tau, reports, total, self.backend.name)
+
+    def _raise_non_finite(self, levels: Sequence[Level], problem: object) -> None:
+        bad = _first_non_finite(levels)
+        if bad is not None:
+            raise NonFiniteInput(bad)
+
+    def _solve_levels(
+        self, levels: Sequence[Level], problem: WbcProblem | Sequence[Level]
+    ) -> tuple[FloatArray, tuple[LevelReport, ...]]:
+        L0 = levels[0]
+        n = L0.A.shape[1]
+        tol = self.feas_tol
+        t0 = _perf()
+        # Level 0 equalities: particular solution and basis of the freedom.
+        if L0.n_eq:
+            x0, Z, rank0 = ls_nullspace(L0.A * L0.w[:, None], L0.w * L0.b, self.rank_rtol)
+        else:
+            x0, Z, rank0 = np.zeros(n), np.eye(n), 0
+        # Hard inequalities, kept in reduced form: lo ≤ CZ z + cx ≤ up.
+        C_hard = L0.C
+        lo, up = L0.l, L0.u
+        CZ = C_hard @ Z
+        cx = C_hard @ x0
+        established = bool(L0.n_in == 0)
+        times = [_perf() - t0]
+        statuses = ["equalities"]
+        n_free = [n]
+        ranks = [rank0]
+        iters = [0]
+        n_levels = len(levels)
+        for k in range(1, n_levels):
+            t0 = _perf()
+            L = levels[k]
+            r = Z.shape[1]
+            n_free.append(r)
+            it = 0
+            has_eq = L.n_eq > 0
+            has_in = L.n_in > 0
+            if r == 0:
+                statuses.append("no_freedom" if (has_eq or has_in) else "empty")
+                ranks.append(0)
+                iters.append(0)
+                times.append(_perf() - t0)
+                continue
+            if has_eq:
+                AZ = L.A @ Z
+                no_move = float(np.abs(AZ).max()) <= self.freedom_atol
+            else:
+                AZ = np.zeros((0, r))
+                no_move = True
+            if no_move and not has_in:
+                statuses.append("no_freedom" if has_eq else "empty")
+                ranks.append(0)
+                iters.append(0)
+                times.append(_perf() - t0)
+                continue
+            if has_eq and not no_move:
+                wAZ = AZ * L.w[:, None]
+                res = L.w * (L.b - L.A @ x0)
+                z_ls, Nk, rank = ls_nullspace(wAZ, res, self.rank_rtol)
+            else:
+                wAZ = AZ
+                res = np.zeros(0)
+                z_ls, Nk, rank = np.zeros(r), np.eye(r), 0
+            if has_in:
+                CkZ = L.C @ Z
+                ck = L.C @ x0
+                lk = L.l - ck
+                uk = L.u - ck
+            lo_r = lo - cx
+            up_r = up - cx
+            ok = False
+            if self.ls_first:
+                v = CZ @ z_ls
+                ok = bool(((v >= lo_r - tol) & (v <= up_r + tol)).all())
+                if ok and has_in:
+                    vk = CkZ @ z_ls
+                    ok = bool(((vk >= lk - tol) & (vk <= uk + tol)).all())
+            if ok:
+                z = z_ls
+                status = "solved_ls"
+            else:
+                z, it = self._qp_level(k, L, problem, x0, Z, wAZ, res, CZ, lo_r, up_r,
+                                       CkZ if has_in else None, lk if has_in else None,
+                                       uk if has_in else None, established)
+                status = "solved_qp"
+            established = True
+            # Fix the level's achieved values.
+            x0 = x0 + Z @ z
+            cx = cx + CZ @ z
+            if has_in:
+                vk = CkZ @ z
+                s = np.maximum(0.0, np.maximum(vk - uk, lk - vk))
+                C_hard = np.concatenate([C_hard, L.C])
+                lo = np.concatenate([lo, L.l - s])
+                up = np.concatenate([up, L.u + s])
+                CZ = np.concatenate([CZ, CkZ])
+                cx = np.concatenate([cx, ck + vk])
+            if k < n_levels - 1 and rank > 0:
+                Z = Z @ Nk
+                CZ = CZ @ Nk
+            statuses.append(status)
+            ranks.append(rank)
+            iters.append(it)
+            times.append(_perf() - t0)
+        x = x0
+        # Verify against level 0 (and the fixed slacks).
+        if not math.isfinite(float(x.sum())):
+            raise FloatingPointError("non-finite solution")
+        vx = C_hard @ x
+        viol = np.maximum(lo - vx, vx - up)
+        if viol.size and not bool((viol <= tol * 10.0).all()):
+            worst = float(np.nanmax(viol)) if not np.isnan(viol).all() else math.nan
+            self._raise_non_finite(levels, problem)
+            cls = SolverError if established else InfeasibleProblem
+            raise cls(
+                f"solution violates level-0 inequalities by {worst:.3g}", level_index=0,
+                level_name=L0.name, status="VERIFY_FAILED", context=_context(problem),
+            )
+        reports = []
+        for k, L in enumerate(levels):
+            resid = float(np.linalg.norm(L.w * (L.A @ x - L.b))) if L.n_eq else 0.0
+            if L.n_in:
+                vk = L.C @ x
+                violation = float(max(0.0, np.max(np.maximum(L.l - vk, vk - L.u))))
+            else:
+                violation = 0.0
+            reports.append(LevelReport(L.name, statuses[k], n_free[k], ranks[k], resid,
+                                       violation, times[k], iters[k]))
+        return x, tuple(reports)
+
+    def _qp_level(
+        self,
+        k: int,
+        L: Level,
+        problem: WbcProblem | Sequence[Level],
+        x0: FloatArray,
+        Z: FloatArray,
+        wAZ: FloatArray,
+        res: FloatArray,
+        CZ: FloatArray,
+        lo_r: FloatArray,
+        up_r: FloatArray,
+        CkZ: FloatArray | None,
+        lk: FloatArray | None,
+        uk: FloatArray | None,
+        established: bool,
+    ) -> tuple[FloatArray, int]:
+        """Solve level k's reduced QP with the backend; returns (z, iterations)."""
+        r = Z.shape[1]
+        H = wAZ.T @ wAZ if wAZ.shape[0] else np.zeros((r, r))
+        g = -(wAZ.T @ res) if wAZ.shape[0] else np.zeros(r)
+        scale = max(1.0, float(np.trace(H)) / r)
+        H[np.diag_indices(r)] += self.regularisation * scale
+        if CkZ is not None and lk is not None and uk is not None:
+            p = CkZ.shape[0]
+            Hs = np.zeros((r + p, r + p))
+            Hs[:r, :r] = H
+            Hs[r:, r:] = np.eye(p)
+            gs = np.concatenate([g, np.zeros(p)])
+            nh = CZ.shape[0]
+            Cs = np.zeros((nh + 2 * p, r + p))
+            Cs[:nh, :r] = CZ
+            Cs[nh : nh + p, :r] = CkZ
+            Cs[nh : nh + p, r:] = -np.eye(p)
+            Cs[nh + p :, :r] = CkZ
+            Cs[nh + p :, r:] = np.eye(p)
+            inf = np.full(p, math.inf)
+            ls = np.concatenate([lo_r, -inf, lk])
+            us = np.concatenate([up_r, uk, inf])
+            H, g, C, lq, uq = Hs, gs, Cs, ls, us
+        else:
+            C, lq, uq = CZ, lo_r, up_r
+        nz = H.shape[0]
+        x_prev = self._x_prev.get(k)
+        z_guess = None
+        if x_prev is not None and x_prev.shape == x0.shape:
+            z_guess = np.zeros(nz)
+            z_guess[:r] = Z.T @ (x_prev - x0)
+        key = (k, nz, C.shape[0])
+        result = self.backend.solve(key, H, g, C, lq, uq, z_guess)
+        if not result.ok:
+            self._x_prev.pop(k, None)
+            self._raise_non_finite(
+                problem.levels if isinstance(problem, WbcProblem) else tuple(problem), problem
+            )
+            failed = FailedQp(H.copy(), g.copy(), C.copy(), lq.copy(), uq.copy(), x0.copy(),
+                              Z.copy())
+            if result.infeasible and not established:
+                raise InfeasibleProblem(
+                    "level-0 inequalities (friction, normal-force bounds, torque bounds) are "
+                    "infeasible", level_index=k, level_name=L.name, status=result.status,
+                    qp=failed, context=_context(problem),
+                )
+            raise SolverError("QP not solved", level_index=k, level_name=L.name,
+                              status=result.status, qp=failed, context=_context(problem))
+        z = result.z[:r]
+        self._x_prev[k] = x0 + Z @ z
+        return z, result.iterations
+
+
+def _context(problem: WbcProblem | Sequence[Level]) -> SolveContext:
+    if isinstance(problem, WbcProblem):
+        return SolveContext(problem.q.copy(), problem.v.copy(), problem.levels)
+    return SolveContext(None, None, tuple(problem))

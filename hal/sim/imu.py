@@ -31,6 +31,7 @@ import numpy as np
 import numpy.typing as npt
 
 from hal.codec import ImuStatusBits
+from hal.errors import HalError
 from hal.types import ImuSample
 
 FloatArray = npt.NDArray[np.float64]
@@ -41,7 +42,7 @@ COUNTER_MODULO = 256
 """The IMU sample counter rolls over at this value (8-bit field of the IMU frames)."""
 
 
-class ImuConfigError(ValueError):
+class ImuConfigError(HalError, ValueError):
     """An IMU configuration value is unknown or invalid; the message names the key."""
 
 

@@ -389,6 +389,8 @@ def build_spec(desc: RobotDescription, *, timestep_s: float = 0.0005,
                              size=[s / 2 for s in b.size_m], rgba=[0.6, 0.4, 0.2, 1.0])
         _set_contact(geom, desc.friction)
         body.explicitinertial = True
+        body.ipos = [0.0, 0.0, 0.0]  # unset, MjSpec would copy the body's pos here
+        body.iquat = [1.0, 0.0, 0.0, 0.0]
         sx, sy, sz = b.size_m
         body.mass = b.mass_kg
         body.inertia = [b.mass_kg / 12 * (sy**2 + sz**2), b.mass_kg / 12 * (sx**2 + sz**2),

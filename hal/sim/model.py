@@ -406,7 +406,12 @@ def build_spec(desc: RobotDescription, *, timestep_s: float = 0.0005,
 
 def build_mjcf(desc: RobotDescription, *, timestep_s: float = 0.0005,
                scene: SceneConfig | None = None) -> str:
-    """Return the model as a self-contained MJCF string (for viewers, files, other processes)."""
+    """Return the model as a self-contained MJCF string (for viewers and files).
+
+    MuJoCo's XML writer keeps about 6 significant digits, so a model loaded from this text
+    agrees with pinocchio to about 1e-6 relative (mass 35.6933 vs 35.693337 kg); a process that
+    needs the exact model builds it with :func:`build_mujoco_model` (about 6 ms).
+    """
     spec = build_spec(desc, timestep_s=timestep_s, scene=scene)
     spec.compile()
     return str(spec.to_xml())

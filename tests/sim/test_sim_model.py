@@ -340,3 +340,20 @@ def test_state_round_trips_and_velocity_integration(anymal) -> None:
         np.testing.assert_allclose(cv.q_mj_to_pin(qpos), q_next_pin, atol=1e-12)
         a = rng.normal(size=rm.nv)
         np.testing.assert_allclose(cv.a_mj_to_pin(q, v, cv.a_pin_to_mj(q, v, a)), a, atol=1e-13)
+
+
+def test_contact_force_sign_when_the_robot_geom_comes_first(anymal) -> None:
+    """Standing on a slab (sphere vs box: the robot's sphere is MuJoCo's geom1, unlike against
+    the floor plane) still reports the force of the environment on the robot, upwards."""
+    rm = build_model(anymal)
+    slab = BoxSpec(size_m=(2.0, 2.0, 0.05), position_m=(0.0, 0.0, 0.025))
+    m, idx = build_mujoco_model(anymal, scene=SceneConfig(obstacle=slab))
+    q = rm.q_stand()
+    q[2] += 0.05 + 0.0088 - 1e-4
+    d = _data_at(m, idx, q)
+    pairs = {(int(d.contact.geom1[i]), int(d.contact.geom2[i])) for i in range(d.ncon)}
+    assert pairs == {(idx.foot_geom_ids[f], idx.obstacle_geom_id) for f in anymal.feet}
+    _hold(m, d, idx, rm, q[7:], list(idx.foot_contact_site_ids.values()), 0.5, 0.25)
+    total = sum(contact_forces(m, d, idx).values())
+    np.testing.assert_allclose(total, [0.0, 0.0, rm.mass_kg * G], atol=0.01 * rm.mass_kg * G)
+    assert friction_cone_violation(m, d, idx) == []

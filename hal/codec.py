@@ -496,11 +496,11 @@ def encode_command(mode: int, q_ref: float, dq_ref: float, tau_ff: float, kp: fl
                 and _DQREF_LO <= dq_ref <= _DQREF_HI and _TAUFF_LO <= tau_ff <= _TAUFF_HI
                 and _KP_LO <= kp <= _KP_HI and _KD_LO <= kd <= _KD_HI):
             return (m | c << 4
-                    | (round(q_ref / 2e-4) & 0xFFFF) << 8
-                    | (round(dq_ref / 0.01) & 0xFFF) << 24
-                    | (round(tau_ff / 0.04) & 0xFFF) << 36
-                    | round(kp / 2.0) << 48
-                    | round(kd / 0.05) << 56).to_bytes(8, "little")
+                    | (round(float(q_ref) / 2e-4) & 0xFFFF) << 8
+                    | (round(float(dq_ref) / 0.01) & 0xFFF) << 24
+                    | (round(float(tau_ff) / 0.04) & 0xFFF) << 36
+                    | round(float(kp) / 2.0) << 48
+                    | round(float(kd) / 0.05) << 56).to_bytes(8, "little")
     except TypeError:
         pass
     _raise_encode(FrameKind.COMMAND, (mode, q_ref, dq_ref, tau_ff, kp, kd, counter))
@@ -565,10 +565,10 @@ def encode_state(q: float, dq: float, tau: float, temperature_C: float, status: 
         if (0 <= s <= 15 and 0 <= c <= 15 and 0 <= e <= 255 and _Q_LO <= q <= _Q_HI
                 and _DQ_LO <= dq <= _DQ_HI and _TAU_LO <= tau <= _TAU_HI
                 and _TEMP_LO <= temperature_C <= _TEMP_HI):
-            return ((round(q / 2e-4) & 0xFFFF)
-                    | (round(dq / 0.01) & 0xFFF) << 16
-                    | (round(tau / 0.04) & 0xFFF) << 28
-                    | round((temperature_C + 20.0) / 0.5) << 40
+            return ((round(float(q) / 2e-4) & 0xFFFF)
+                    | (round(float(dq) / 0.01) & 0xFFF) << 16
+                    | (round(float(tau) / 0.04) & 0xFFF) << 28
+                    | round((float(temperature_C) + 20.0) / 0.5) << 40
                     | s << 48 | c << 52 | e << 56).to_bytes(8, "little")
     except TypeError:
         pass
@@ -725,9 +725,10 @@ def encode_imu_quat(qx: float, qy: float, qz: float, qw: float) -> bytes:
     try:
         if (_QC_LO <= qx <= _QC_HI and _QC_LO <= qy <= _QC_HI and _QC_LO <= qz <= _QC_HI
                 and _QC_LO <= qw <= _QC_HI):
-            return ((round(qx / _IMU_Q) & 0xFFFF) | (round(qy / _IMU_Q) & 0xFFFF) << 16
-                    | (round(qz / _IMU_Q) & 0xFFFF) << 32
-                    | (round(qw / _IMU_Q) & 0xFFFF) << 48).to_bytes(8, "little")
+            return ((round(float(qx) / _IMU_Q) & 0xFFFF)
+                    | (round(float(qy) / _IMU_Q) & 0xFFFF) << 16
+                    | (round(float(qz) / _IMU_Q) & 0xFFFF) << 32
+                    | (round(float(qw) / _IMU_Q) & 0xFFFF) << 48).to_bytes(8, "little")
     except TypeError:
         pass
     _raise_encode(FrameKind.IMU_QUAT, (qx, qy, qz, qw))
@@ -763,8 +764,10 @@ def encode_imu_gyro(wx: float, wy: float, wz: float, counter: int, status: int) 
         s = _index(status)
         if (0 <= c <= 255 and 0 <= s <= 255 and _W_LO <= wx <= _W_HI and _W_LO <= wy <= _W_HI
                 and _W_LO <= wz <= _W_HI):
-            return ((round(wx / 1e-3) & 0xFFFF) | (round(wy / 1e-3) & 0xFFFF) << 16
-                    | (round(wz / 1e-3) & 0xFFFF) << 32 | c << 48 | s << 56).to_bytes(8, "little")
+            return ((round(float(wx) / 1e-3) & 0xFFFF)
+                    | (round(float(wy) / 1e-3) & 0xFFFF) << 16
+                    | (round(float(wz) / 1e-3) & 0xFFFF) << 32
+                    | c << 48 | s << 56).to_bytes(8, "little")
     except TypeError:
         pass
     _raise_encode(FrameKind.IMU_GYRO, (wx, wy, wz, counter, status))
@@ -799,8 +802,10 @@ def encode_imu_accel(ax: float, ay: float, az: float, counter: int, status: int)
         s = _index(status)
         if (0 <= c <= 255 and 0 <= s <= 255 and _A_LO <= ax <= _A_HI and _A_LO <= ay <= _A_HI
                 and _A_LO <= az <= _A_HI):
-            return ((round(ax / 2e-3) & 0xFFFF) | (round(ay / 2e-3) & 0xFFFF) << 16
-                    | (round(az / 2e-3) & 0xFFFF) << 32 | c << 48 | s << 56).to_bytes(8, "little")
+            return ((round(float(ax) / 2e-3) & 0xFFFF)
+                    | (round(float(ay) / 2e-3) & 0xFFFF) << 16
+                    | (round(float(az) / 2e-3) & 0xFFFF) << 32
+                    | c << 48 | s << 56).to_bytes(8, "little")
     except TypeError:
         pass
     _raise_encode(FrameKind.IMU_ACCEL, (ax, ay, az, counter, status))

@@ -1,0 +1,371 @@
+"""Prong design (Eq. 6): maximise the SUF over feet (x_f, y_f) and base height b_z.
+
+Set-up (Sec. III and V of the paper, our reading of it):
+
+* ANYmal B + Kinova, base level at (0, 0, b_z) in world, feet symmetric at (±x_f, ±y_f, 0),
+  legs by position IK; the arm's end-effector at (0.8, 0.2, 0.4) m world by arm IK (from
+  the description's standing arm pose; joint limits respected).
+* With prongs: two prongs on the base x axis at x = ±0.2155 m (as far apart as the torso
+  allows, from the robot description) whose length matches the base height, so their contact
+  points are (±0.2155, 0, −b_z) in the base frame.
+* SUF: the exact method (it is exact and runs in milliseconds; the paper used affine, which is
+  also reported at the optima). Search: a grid over the box, then Nelder-Mead from the best.
+* Torque limits: "urdf" = the URDF efforts (legs 80 N·m, Kinova 40/80/40/20/20/20 N·m);
+  "legs40" = the robot description's leg limit 40 N·m (ANYdrive command effort), arm as URDF.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+from scipy.optimize import minimize
+
+from hal.description import load_description
+from suf.exact import ExactSolver
+from suf.kinematics import solve_ik
+from suf.models import ARM_END_EFFECTOR, FEET, foot_contacts, load_model
+from suf.problem import ContactPoint, ProblemBuilder
+from suf.result import SufResult
+from suf.robust import AffineSolver
+
+FloatArray = npt.NDArray[np.float64]
+
+EE_TARGET_M = np.array([0.8, 0.2, 0.4])
+BOUNDS = {"x_f": (0.20, 0.55), "y_f": (0.10, 0.40), "b_z": (0.28, 0.56)}
+_SIGN = {"LF_FOOT": (1, 1), "LH_FOOT": (-1, 1), "RF_FOOT": (1, -1), "RH_FOOT": (-1, -1)}
+
+
+@dataclass
+class DesignPoint:
+    """SUF at one design (x_f, y_f, b_z) [m]; ``ok`` False if the IK missed."""
+
+    x_f: float
+    y_f: float
+    b_z: float
+    suf_N: float
+    ok: bool
+    q: FloatArray
+    result: SufResult | None
+
+
+class DesignEvaluator:
+    """Evaluates SUF(x_f, y_f, b_z) for one prong setting and one torque-limit set."""
+
+    def __init__(self, prongs: bool, limits: str = "urdf") -> None:
+        self.model = load_model("anymal-kinova.urdf")
+        self.data = self.model.createData()
+        desc = load_description("anymal_b_kinova")
+        self.q_stand = desc.q_stand_pinocchio.copy()
+        if limits == "urdf":
+            tau = np.asarray(self.model.effortLimit[6:], dtype=float)
+        elif limits == "legs40":
+            tau = np.asarray(self.model.effortLimit[6:], dtype=float).copy()
+            tau[:12] = desc.tau_max_Nm[:12]
+        else:
+            raise ValueError(f"limits: expected 'urdf' or 'legs40', got {limits!r}")
+        self.tau_max = tau
+        self.limits = limits
+        self.prongs = prongs
+        self.prong_x = [float(p.tip_position_m[0]) for p in desc.prongs]
+        self.solver = ExactSolver()
+        self._builders: dict[float, ProblemBuilder] = {}
+        self.evaluations = 0
+        self._last_arm: FloatArray | None = None
+        rng = np.random.default_rng(12345)
+        lo = self.model.lowerPositionLimit[19:]
+        hi = self.model.upperPositionLimit[19:]
+        lo = np.maximum(lo, -np.pi)
+        hi = np.minimum(hi, 2 * np.pi)
+        self._fixed_seeds = [rng.uniform(lo, hi) for _ in range(8)]
+
+    def contacts(self, b_z: float) -> tuple[ContactPoint, ...]:
+        """Feet, plus the prongs of length b_z (contact points on the ground)."""
+        feet = foot_contacts()
+        if not self.prongs:
+            return feet
+        return feet + tuple(
+            ContactPoint(parent="base", position_m=np.array([x, 0.0, -b_z]),
+                         name=f"prong{i}") for i, x in enumerate(self.prong_x))
+
+    def builder(self, b_z: float) -> ProblemBuilder:
+        """Problem builder for this base height (prong length = b_z)."""
+        key = round(b_z, 9) if self.prongs else 0.0
+        if key not in self._builders:
+            if len(self._builders) > 64:
+                self._builders.clear()
+            self._builders[key] = ProblemBuilder(self.model, self.contacts(b_z),
+                                                 ARM_END_EFFECTOR, 0.7, self.tau_max)
+        return self._builders[key]
+
+    def configuration(self, x_f: float, y_f: float, b_z: float) -> tuple[FloatArray, float]:
+        """IK configuration and its largest position error [m].
+
+        The arm IK starts from the last arm posture that reached the target (continuity along
+        the search), then from the standing arm pose, then from fixed seeded postures.
+        """
+        q = self.q_stand.copy()
+        q[:3] = (0.0, 0.0, b_z)
+        q[3:7] = (0.0, 0.0, 0.0, 1.0)
+        targets = {f: np.array([sx * x_f, sy * y_f, 0.0]) for f, (sx, sy) in _SIGN.items()}
+        targets[ARM_END_EFFECTOR] = EE_TARGET_M
+        best: tuple[FloatArray, float] | None = None
+        for seed in self._arm_seeds():
+            q[19:] = seed
+            qs, res = solve_ik(self.model, self.data, q, targets, max_iter=100)
+            if best is None or res < best[1]:
+                best = (qs, res)
+            if res < 1e-4:
+                self._last_arm = qs[19:].copy()
+                break
+        assert best is not None
+        return best
+
+    def _arm_seeds(self) -> list[FloatArray]:
+        seeds = [] if self._last_arm is None else [self._last_arm]
+        return seeds + [self.q_stand[19:]] + self._fixed_seeds
+
+    def evaluate(self, x_f: float, y_f: float, b_z: float) -> DesignPoint:
+        """Exact SUF [N] at this design (0 if the IK misses by more than 1 mm)."""
+        self.evaluations += 1
+        q, res = self.configuration(x_f, y_f, b_z)
+        legs = q[7:19] - self.q_stand[7:19]
+        if res > 1e-3 or np.abs(legs).max() > 2.0:
+            return DesignPoint(x_f, y_f, b_z, 0.0, False, q, None)
+        r = self.solver.solve(self.builder(b_z).build(q))
+        return DesignPoint(x_f, y_f, b_z, r.suf_N, True, q, r)
+
+
+def _optimise(ev: DesignEvaluator, fixed_bz: float | None, n_grid: int,
+              progress: str | None) -> DesignPoint:
+    """Grid over the box (b_z fixed if given), then Nelder-Mead from the best point."""
+    xs = np.linspace(*BOUNDS["x_f"], n_grid)
+    ys = np.linspace(*BOUNDS["y_f"], n_grid)
+    zs = [fixed_bz] if fixed_bz is not None else np.linspace(*BOUNDS["b_z"], n_grid)
+    best: DesignPoint | None = None
+    total = len(xs) * len(ys) * len(zs)
+    k = 0
+    for z in zs:
+        for x in xs:
+            for y in ys:
+                p = ev.evaluate(float(x), float(y), float(z))
+                k += 1
+                if p.ok and (best is None or p.suf_N > best.suf_N):
+                    best = p
+                if progress is not None and k % 10 == 0:
+                    print(f"\r{progress}: grid {k}/{total}", end="", file=sys.stderr)
+    if best is None:
+        if progress is not None:
+            print(f"\r{progress}: no reachable design" + " " * 20, file=sys.stderr)
+        z0 = float(zs[0])
+        return DesignPoint(float(xs[0]), float(ys[0]), z0, 0.0, False, ev.q_stand, None)
+    lo = np.array([BOUNDS["x_f"][0], BOUNDS["y_f"][0], BOUNDS["b_z"][0]])
+    hi = np.array([BOUNDS["x_f"][1], BOUNDS["y_f"][1], BOUNDS["b_z"][1]])
+
+    def neg(v: FloatArray) -> float:
+        full = np.array([v[0], v[1], fixed_bz if fixed_bz is not None else v[2]])
+        if np.any(full < lo) or np.any(full > hi):
+            return 0.0
+        return -ev.evaluate(*map(float, full)).suf_N
+
+    x0 = np.array([best.x_f, best.y_f] + ([] if fixed_bz is not None else [best.b_z]))
+    step = np.array([0.03, 0.03] + ([] if fixed_bz is not None else [0.03]))
+    simplex = np.vstack([x0] + [x0 + np.diag(step)[i] for i in range(x0.size)])
+    opt = minimize(neg, x0, method="Nelder-Mead",
+                   options={"initial_simplex": simplex, "xatol": 1e-3, "fatol": 1e-3,
+                            "maxfev": 80})
+    v = opt.x
+    full = (float(v[0]), float(v[1]), float(fixed_bz if fixed_bz is not None else v[2]))
+    refined = ev.evaluate(*full)
+    if progress is not None:
+        print(f"\r{progress}: done ({ev.evaluations} evaluations)" + " " * 10, file=sys.stderr)
+    return refined if refined.ok and refined.suf_N >= best.suf_N else best
+
+
+def run_design(out_dir: Path, quick: bool = False, progress: bool = True,
+               rrd: bool = True) -> dict[str, Any]:
+    """Eq. 6 optima, the SUF-vs-base-height curves (Fig. 5) and Fig. 3; returns the numbers."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    n_grid = 4 if quick else 7
+    heights = np.linspace(BOUNDS["b_z"][0], BOUNDS["b_z"][1], 5 if quick else 15)
+    optima: dict[str, Any] = {}
+    curves: dict[str, Any] = {"b_z": heights.tolist()}
+    fig3: dict[str, DesignPoint] = {}
+    for limits in ("urdf", "legs40"):
+        for prongs in (False, True):
+            key = f"{limits}/{'prongs' if prongs else 'no prongs'}"
+            ev = DesignEvaluator(prongs, limits)
+            best = _optimise(ev, None, n_grid, key if progress else None)
+            aff = AffineSolver().solve(ev.builder(best.b_z).build(best.q))
+            assert best.result is not None
+            optima[key] = {"x_f": best.x_f, "y_f": best.y_f, "b_z": best.b_z,
+                           "suf_exact_N": best.suf_N, "suf_affine_N": aff.suf_N,
+                           "worst_direction": best.result.direction.tolist(),
+                           "binding": _binding(ev, best)}
+            if limits == "urdf":
+                fig3[key] = best
+            curve = []
+            for i, z in enumerate(heights):
+                p = _optimise(ev, float(z), max(3, n_grid - 2),
+                              f"{key} b_z {i + 1}/{heights.size}" if progress else None)
+                curve.append(p.suf_N if p.ok else 0.0)
+            curves[key] = curve
+    gains = {}
+    for limits in ("urdf", "legs40"):
+        a = np.array(curves[f"{limits}/no prongs"])
+        b = np.array(curves[f"{limits}/prongs"])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            g = np.where(a > 0, b / a - 1.0, np.nan)
+        gains[limits] = {"max_gain": float(np.nanmax(g)),
+                         "at_b_z": float(heights[int(np.nanargmax(g))])}
+    figs = [str(_plot_fig5(curves, heights, out_dir))]
+    figs.append(str(_plot_fig3(fig3, out_dir)))
+    if rrd:
+        figs.append(str(_rerun_fig3(fig3, out_dir)))
+    lines = ["Eq. 6 optima (exact SUF; affine at the same design):"]
+    for k, o in optima.items():
+        lines.append(f"  {k:<22} x_f {o['x_f']:.3f} m  y_f {o['y_f']:.3f} m  b_z {o['b_z']:.3f} m"
+                     f"  SUF {o['suf_exact_N']:.1f} N (affine {o['suf_affine_N']:.1f} N)"
+                     f"  binding: {o['binding']}")
+    for lim, g in gains.items():
+        lines.append(f"  {lim}: largest prong gain over the height curve "
+                     f"{100 * g['max_gain']:+.1f} % at b_z = {g['at_b_z']:.3f} m")
+    return {"summary": "\n".join(lines), "optima": optima, "curves": curves, "gains": gains,
+            "figures": figs}
+
+
+def _binding(ev: DesignEvaluator, p: DesignPoint) -> str:
+    """Which constraints are active at the worst force: torque rows (joint names) or friction."""
+    assert p.result is not None
+    prob = ev.builder(p.b_z).build(p.q)
+    from suf.lp import SupportLP
+
+    lp = SupportLP(ray=True)
+    lp.load(prob)
+    out = lp.ray(p.result.direction)
+    tau = prob.torques(out.F, out.lam)
+    names = [ev.model.names[j] for j in range(2, ev.model.njoints)]
+    sat = [names[i] for i in np.flatnonzero(np.abs(tau) >= prob.tau_max * (1 - 1e-6))]
+    fr = prob.A_lam[:prob.n_friction_rows] @ out.lam
+    n_fric = int(np.sum(fr >= -1e-6 * max(1.0, float(np.abs(out.lam).max()))))
+    parts = []
+    if sat:
+        parts.append("torque " + ",".join(sat))
+    if n_fric:
+        parts.append(f"{n_fric} friction/unilateral rows")
+    return "; ".join(parts) or "none"
+
+
+def _plot_fig5(curves: dict[str, Any], heights: FloatArray, out_dir: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
+    for ax, lim, title in zip(axes, ("urdf", "legs40"),
+                              ("URDF limits (legs 80 N·m, wrist 20 N·m)",
+                               "legs 40 N·m (description), arm URDF"), strict=True):
+        ax.plot(heights, curves[f"{lim}/no prongs"], "o-", label="no prongs")
+        ax.plot(heights, curves[f"{lim}/prongs"], "s-", label="prongs (length = b_z)")
+        ax.set_xlabel("base height b_z [m]")
+        ax.set_title(title, fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend()
+    axes[0].set_ylabel("SUF [N] (feet optimised per height)")
+    fig.suptitle("Fig. 5: SUF vs base height, end-effector at (0.8, 0.2, 0.4) m")
+    fig.tight_layout()
+    path = out_dir / "suf_fig5_height.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def _rfp(p: DesignPoint, prongs: bool, limits: str = "urdf") -> tuple[FloatArray, Any]:
+    ev = DesignEvaluator(prongs, limits)
+    prob = ev.builder(p.b_z).build(p.q)
+    res = ExactSolver().solve(prob, complete=True)
+    assert res.polytope is not None
+    return res.polytope.vertices, res.polytope.triangles
+
+
+def _plot_fig3(points: dict[str, DesignPoint], out_dir: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    fig = plt.figure(figsize=(11, 5))
+    for k, (key, p) in enumerate(points.items()):
+        ax = fig.add_subplot(1, 2, k + 1, projection="3d")
+        verts, tris = _rfp(p, "prongs" in key and "no prongs" not in key)
+        lim = min(400.0, float(np.abs(verts).max()))
+        ax.add_collection3d(Poly3DCollection(verts[tris], alpha=0.25, facecolor="tab:blue",
+                                             edgecolor="k", linewidths=0.3))
+        u, v = np.mgrid[0:2 * np.pi:30j, 0:np.pi:15j]
+        r = p.suf_N
+        ax.plot_wireframe(r * np.cos(u) * np.sin(v), r * np.sin(u) * np.sin(v), r * np.cos(v),
+                          color="tab:red", linewidth=0.4)
+        ax.set_xlim(-lim, lim)
+        ax.set_ylim(-lim, lim)
+        ax.set_zlim(-lim, lim)
+        ax.set_xlabel("F_x [N]")
+        ax.set_ylabel("F_y [N]")
+        ax.set_zlabel("F_z [N]")
+        ax.set_title(f"{key}: SUF {p.suf_N:.1f} N\n(x_f {p.x_f:.2f}, y_f {p.y_f:.2f}, "
+                     f"b_z {p.b_z:.2f} m)", fontsize=9)
+    fig.suptitle("Fig. 3: RFP at the end-effector (blue) and SUF sphere (red), "
+                 "URDF limits; axes clipped at 400 N")
+    fig.tight_layout()
+    path = out_dir / "suf_fig3_rfp.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def _rerun_fig3(points: dict[str, DesignPoint], out_dir: Path) -> Path:
+    """Fig. 3 as Rerun Mesh3D (RFP) + Ellipsoids3D (SUF sphere), saved to an .rrd file.
+
+    The RFP is drawn at the end-effector with a 'stiffness' of 1000 N/m (as in the paper).
+    Analytics are disabled in a private config dir; nothing is sent over the network.
+    """
+    cfg = tempfile.mkdtemp(prefix="suf_rerun_cfg_")
+    os.environ["XDG_CONFIG_HOME"] = cfg
+    exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+    if Path(exe).exists():
+        subprocess.run([exe, "analytics", "disable"], env={**os.environ}, timeout=30,
+                       capture_output=True, check=False)
+    import rerun as rr
+
+    rec = rr.RecordingStream("prong_suf_design", send_properties=False)
+    path = out_dir / "suf_fig3_rfp.rrd"
+    rec.save(str(path))
+    for key, p in points.items():
+        prongs = "no prongs" not in key
+        verts, tris = _rfp(p, prongs)
+        ent = "prongs" if prongs else "no_prongs"
+        centre = EE_TARGET_M
+        rec.log(f"{ent}/rfp", rr.Mesh3D(vertex_positions=centre + verts / 1000.0,
+                                        triangle_indices=tris,
+                                        albedo_factor=[0.2, 0.4, 0.9, 0.4]))
+        rec.log(f"{ent}/suf_sphere", rr.Ellipsoids3D(centers=[centre],
+                                                     half_sizes=[[p.suf_N / 1000.0] * 3],
+                                                     colors=[[230, 50, 50]]))
+        model = load_model("anymal-kinova.urdf")
+        data = model.createData()
+        pin.framesForwardKinematics(model, data, p.q)
+        pts = [data.oMf[model.getFrameId(f)].translation for f in (*FEET, ARM_END_EFFECTOR)]
+        pts.append(p.q[:3])
+        rec.log(f"{ent}/robot_points", rr.Points3D(np.array(pts), radii=0.02))
+    rec.flush()
+    return path

@@ -66,12 +66,12 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from enum import Enum
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 
-from hal.codec import ControlCode, EmcyCode, NmtState
+from hal.codec import CommandFields, ControlCode, EmcyCode, NmtState
 from hal.description import RobotDescription
 from hal.types import ErrorBits, JointMode, StatusBits
 
@@ -117,6 +117,27 @@ Units: ``mode`` (:class:`hal.types.JointMode`), ``q_ref`` [rad], ``dq_ref`` [rad
 
 _FAULT_BITS = int(ErrorBits.OVERTEMPERATURE | ErrorBits.OVERCURRENT | ErrorBits.ENCODER
                   | ErrorBits.INTERNAL)
+# Plain ints of the enumerations, for the per-frame paths.
+_DISABLED = int(NmtState.DISABLED)
+_ENABLED = int(NmtState.ENABLED)
+_FAULT = int(NmtState.FAULT)
+_WATCHDOG = int(NmtState.WATCHDOG_DAMPING)
+_OFF = int(JointMode.OFF)
+_DAMPING = int(JointMode.DAMPING)
+_PVT = int(JointMode.PVT)
+_MODES = (_OFF, _DAMPING, _PVT)
+_EB_INVALID = int(ErrorBits.COMMAND_INVALID)
+_EB_WATCHDOG = int(ErrorBits.WATCHDOG)
+_EB_ENCODER = int(ErrorBits.ENCODER)
+_EB_OVERTEMP = int(ErrorBits.OVERTEMPERATURE)
+_SB_ENABLED = int(StatusBits.ENABLED)
+_SB_WATCHDOG = int(StatusBits.WATCHDOG)
+_SB_FAULT = int(StatusBits.FAULT)
+_SB_SATURATED = int(StatusBits.SATURATED)
+_STATUS_OF_STATE = np.zeros(4, dtype=np.int64)
+_STATUS_OF_STATE[_ENABLED] = _SB_ENABLED
+_STATUS_OF_STATE[_WATCHDOG] = _SB_ENABLED | _SB_WATCHDOG
+_STATUS_OF_STATE[_FAULT] = _SB_FAULT
 
 
 @dataclass(frozen=True)
@@ -138,9 +159,11 @@ class EmcyEvent:
     t_s: float
 
 
-@dataclass(frozen=True)
-class ActuatorStateFrame:
-    """What one actuator reports in its STATE frame.
+class ActuatorStateFrame(NamedTuple):
+    """What one actuator reports in its STATE frame (and its HEARTBEAT's ``nmt_state``).
+
+    The first seven fields are in the order of :func:`hal.codec.encode_state`'s arguments:
+    ``encode_state(*frame[:7])`` (after clamping to the signal ranges, see the bank notes).
 
     Attributes:
         q: Joint position as the joint encoder reads it [rad].
@@ -148,9 +171,9 @@ class ActuatorStateFrame:
         tau: Measured joint torque [N·m] (filtered, saturated, plus sensor noise).
         temperature_C: Winding temperature estimate [°C].
         status: :class:`hal.types.StatusBits`.
-        error: :class:`hal.types.ErrorBits`.
         counter: Counter of the last accepted command (0 before the first one).
-        nmt_state: :class:`NmtState`.
+        error: :class:`hal.types.ErrorBits`.
+        nmt_state: :class:`hal.codec.NmtState` value.
 
     """
 
@@ -159,8 +182,8 @@ class ActuatorStateFrame:
     tau: float
     temperature_C: float
     status: int
-    error: int
     counter: int
+    error: int
     nmt_state: int
 
 
@@ -267,6 +290,8 @@ class ActuatorBank:
         self._tau_lim = self.tau_max_Nm * (1.0 + 2.0 * tol)
         self._kp_hi = self.kp_max * (1.0 + tol)
         self._kd_hi = self.kd_max * (1.0 + tol)
+        self._bounds = [(float(lo), float(hi), float(dql), float(taul)) for lo, hi, dql, taul
+                        in zip(self._q_lo, self._q_hi, self._dq_lim, self._tau_lim, strict=True)]
 
         # Drive state
         self._state = np.full(n, int(NmtState.DISABLED), dtype=np.int64)
@@ -306,6 +331,19 @@ class ActuatorBank:
         self._tmp = np.zeros(n)
         self._tmp2 = np.zeros(n)
         self._emcy: list[EmcyEvent] = []
+        # Effective law, refreshed (vectorised) when a command, a control or a state changes:
+        # tau = tau_ff_e + kp_e (q_ref - q_enc) + kd_e (dq_ref_e - dq_enc) - kds_e dq_motor
+        self._tau_ff_e = np.zeros(n)
+        self._kp_e = np.zeros(n)
+        self._kd_e = np.zeros(n)
+        self._dq_ref_e = np.zeros(n)
+        self._kds_e = np.zeros(n)
+        self._any_safe = False
+        self._any_stuck = False
+        self._wd_next_s = math.inf
+        self._dirty = True
+        self._thermal_gain = (1.0 - self._a_thermal) * self._r_w * self._r_th / self._k_t ** 2
+        self._thermal_offset = (1.0 - self._a_thermal) * self.ambient_temperature_C
 
     # ----------------------------------------------------------------------------------------
     # Frames in
@@ -331,8 +369,11 @@ class ActuatorBank:
                 a programming error rather than a bad frame).
 
         """
-        vals = [_field(fields, name) for name in COMMAND_FIELDS]
-        mode, q_ref, dq_ref, tau_ff, kp, kd, counter = vals
+        if isinstance(fields, CommandFields):
+            mode, q_ref, dq_ref, tau_ff, kp, kd, counter = fields
+        else:
+            mode, q_ref, dq_ref, tau_ff, kp, kd, counter = (
+                _field(fields, name) for name in COMMAND_FIELDS)
         if not self._valid(i, mode, q_ref, dq_ref, tau_ff, kp, kd, counter):
             self._reject(i)
             return False
@@ -344,13 +385,17 @@ class ActuatorBank:
         self._kd[i] = float(kd)
         self._counter[i] = int(counter)
         self._last_cmd_t[i] = t_s
-        self._wd_ref_t[i] = max(self._wd_ref_t[i], t_s)
+        if t_s > self._wd_ref_t[i]:
+            self._wd_ref_t[i] = t_s
         self.accepted_commands[i] += 1
-        self._error[i] &= ~int(ErrorBits.COMMAND_INVALID)
-        if self._state[i] == NmtState.WATCHDOG_DAMPING:
-            self._state[i] = NmtState.ENABLED
-            self._error[i] &= ~int(ErrorBits.WATCHDOG)
+        err = int(self._error[i])
+        if err & _EB_INVALID:
+            self._error[i] = err & ~_EB_INVALID
+        if self._state[i] == _WATCHDOG:
+            self._state[i] = _ENABLED
+            self._error[i] &= ~_EB_WATCHDOG
             self._emit(i, EmcyCode.NO_ERROR, t_s)
+        self._dirty = True
         return True
 
     def _valid(self, i: int, mode: Any, q_ref: Any, dq_ref: Any, tau_ff: Any, kp: Any,
@@ -361,19 +406,18 @@ class ActuatorBank:
             q, dq, tau, p, d = (float(q_ref), float(dq_ref), float(tau_ff), float(kp), float(kd))
         except (TypeError, ValueError, OverflowError):
             return False
-        if m != mode or m not in (JointMode.OFF, JointMode.DAMPING, JointMode.PVT):
+        if m != mode or m not in _MODES:
             return False
-        if not (math.isfinite(c) and c >= 0.0 and c == int(c)):
+        if not (c >= 0.0 and math.isfinite(c) and c == int(c)):
             return False
-        if not all(math.isfinite(v) for v in (q, dq, tau, p, d)):
-            return False
-        return bool(self._q_lo[i] <= q <= self._q_hi[i] and abs(dq) <= self._dq_lim[i]
-                    and abs(tau) <= self._tau_lim[i] and 0.0 <= p <= self._kp_hi
-                    and 0.0 <= d <= self._kd_hi)
+        # NaN fails every comparison below, inf fails the bounds
+        q_lo, q_hi, dq_lim, tau_lim = self._bounds[i]
+        return (q_lo <= q <= q_hi and -dq_lim <= dq <= dq_lim and -tau_lim <= tau <= tau_lim
+                and 0.0 <= p <= self._kp_hi and 0.0 <= d <= self._kd_hi)
 
     def _reject(self, i: int) -> None:
         self.invalid_commands[i] += 1
-        self._error[i] |= int(ErrorBits.COMMAND_INVALID)
+        self._error[i] |= _EB_INVALID
 
     def control(self, code: int, seq: int, t_s: float,
                 index: int | Sequence[int] | None = None) -> None:
@@ -401,6 +445,7 @@ class ActuatorBank:
             for i in idx:
                 self._reject(i)
             return
+        self._dirty = True
         for i in idx:
             self.control_seq[i] = int(seq)
             st = self._state[i]
@@ -442,12 +487,14 @@ class ActuatorBank:
         if on and not self._stuck[i]:
             self._q_stuck[i] = self._q_enc[i]
         self._stuck[i] = bool(on)
+        self._any_stuck = bool(self._stuck.any())
 
     def _latch(self, i: int, bit: int, code: EmcyCode, t_s: float) -> None:
         new = not self._error[i] & bit
         self._error[i] |= int(bit)
         self._error[i] &= ~int(ErrorBits.WATCHDOG)
-        self._state[i] = NmtState.FAULT
+        self._state[i] = _FAULT
+        self._dirty = True
         if new:
             self._emit(i, code, t_s)
 
@@ -456,6 +503,25 @@ class ActuatorBank:
 
     # ----------------------------------------------------------------------------------------
     # Actuator-rate step
+
+    def _refresh(self) -> None:
+        """Recompute the effective law and the next watchdog deadline from the drive states."""
+        st = self._state
+        run = st == _ENABLED
+        pvt = run & (self._mode == _PVT)
+        damp = run & (self._mode == _DAMPING)
+        np.multiply(self._tau_ff, pvt, out=self._tau_ff_e)
+        np.multiply(self._kp, pvt, out=self._kp_e)
+        np.multiply(self._dq_ref, pvt, out=self._dq_ref_e)
+        np.multiply(self._kd, pvt | damp, out=self._kd_e)
+        self._kds_e[:] = 0.0
+        self._kds_e[st == _WATCHDOG] = self.options.safe_damping_Nms_rad
+        self._kds_e[st == _FAULT] = self.options.fault_damping_Nms_rad
+        self._any_safe = bool(self._kds_e.any())
+        # prefilter of the watchdog check (a hair early; the exact test is in step)
+        self._wd_next_s = (float(self._wd_ref_t[run].min()) + self.watchdog_timeout_s - 1e-9
+                           if run.any() else math.inf)
+        self._dirty = False
 
     def step(self, q: FloatArray, dq: FloatArray, t_s: float) -> FloatArray:
         """Advance every drive by ``dt_s`` and return the joint torques to apply [N·m].
@@ -469,72 +535,69 @@ class ActuatorBank:
             The filtered, saturated torque per joint [N·m] (an internal buffer).
 
         """
+        if self._dirty:
+            self._refresh()
         st = self._state
         # 1. watchdog (Python only on the rare trip events)
-        expired = (st == NmtState.ENABLED) & (t_s - self._wd_ref_t > self.watchdog_timeout_s)
-        if expired.any():
+        if t_s > self._wd_next_s:
+            expired = (st == _ENABLED) & (t_s - self._wd_ref_t > self.watchdog_timeout_s)
             for i in np.flatnonzero(expired):
-                st[i] = NmtState.WATCHDOG_DAMPING
-                self._error[i] |= int(ErrorBits.WATCHDOG)
+                st[i] = _WATCHDOG
+                self._error[i] |= _EB_WATCHDOG
                 self.watchdog_trips[i] += 1
                 self._emit(int(i), EmcyCode.COMMAND_WATCHDOG, t_s)
+            self._refresh()
         # 2. encoder
-        np.copyto(self._q_enc, q)
-        np.copyto(self._dq_enc, dq)
-        if self._stuck.any():
-            np.copyto(self._q_enc, self._q_stuck, where=self._stuck)
-            self._dq_enc[self._stuck] = 0.0
+        q_enc = self._q_enc
+        dq_enc = self._dq_enc
+        np.copyto(q_enc, q)
+        np.copyto(dq_enc, dq)
+        if self._any_stuck:
+            np.copyto(q_enc, self._q_stuck, where=self._stuck)
+            dq_enc[self._stuck] = 0.0
             thr = self.options.encoder_plausibility_rad
             if thr is not None:
                 bad = self._stuck & (np.abs(self._q_stuck - q) > thr)
-                for i in np.flatnonzero(bad & ~(self._error & ErrorBits.ENCODER).astype(bool)):
-                    self._latch(int(i), ErrorBits.ENCODER, EmcyCode.ENCODER, t_s)
-        # 3. commanded law
+                for i in np.flatnonzero(bad & ((self._error & _EB_ENCODER) == 0)):
+                    self._latch(int(i), _EB_ENCODER, EmcyCode.ENCODER, t_s)
+                if self._dirty:
+                    self._refresh()
+        # 3. commanded law (state overrides folded into the effective gains)
         tau = self._tau_cmd
         tmp = self._tmp
-        np.subtract(self._q_ref, self._q_enc, out=tau)
-        tau *= self._kp
-        np.subtract(self._dq_ref, self._dq_enc, out=tmp)
-        tmp *= self._kd
+        np.subtract(self._q_ref, q_enc, out=tau)
+        tau *= self._kp_e
+        np.subtract(self._dq_ref_e, dq_enc, out=tmp)
+        tmp *= self._kd_e
         tau += tmp
-        tau += self._tau_ff
-        np.multiply(self._kd, self._dq_enc, out=tmp)
-        np.negative(tmp, out=tmp)
-        mode = self._mode
-        np.copyto(tau, tmp, where=mode == JointMode.DAMPING)
-        tau[mode == JointMode.OFF] = 0.0
-        # drive-state override
-        tau[st == NmtState.DISABLED] = 0.0
-        wd = st == NmtState.WATCHDOG_DAMPING
-        if wd.any():
-            np.multiply(dq, -self.options.safe_damping_Nms_rad, out=tmp)
-            np.copyto(tau, tmp, where=wd)
-        flt = st == NmtState.FAULT
-        if flt.any():
-            np.multiply(dq, -self.options.fault_damping_Nms_rad, out=tmp)
-            np.copyto(tau, tmp, where=flt)
+        tau += self._tau_ff_e
+        if self._any_safe:
+            np.multiply(self._kds_e, dq, out=tmp)
+            tau -= tmp
         # 4. saturation
-        np.greater(np.abs(tau, out=tmp), self.tau_max_Nm, out=self._saturated)
-        np.clip(tau, -self.tau_max_Nm, self.tau_max_Nm, out=tau)
+        tmax = self.tau_max_Nm
+        np.abs(tau, out=tmp)
+        np.greater(tmp, tmax, out=self._saturated)
+        np.minimum(tau, tmax, out=tau)
+        np.negative(tmax, out=tmp)
+        np.maximum(tau, tmp, out=tau)
         # 5. torque bandwidth
         out = self._tau_filt
         out *= self._a_torque
-        out += (1.0 - self._a_torque) * tau
-        # 6. thermal: T_ss = T_amb + R_th R (tau / k_t)^2 ; T <- T_ss + (T - T_ss) a
-        tss = self._tmp2
-        np.multiply(out, 1.0 / self._k_t, out=tss)
-        np.square(tss, out=tss)
-        tss *= self._r_w * self._r_th
-        tss += self.ambient_temperature_C
+        tau *= 1.0 - self._a_torque
+        out += tau
+        # 6. thermal: T <- a T + (1 - a) (T_amb + R_th R (tau / k_t)^2)
         temp = self._temperature
-        temp -= tss
+        np.square(out, out=tmp)
+        tmp *= self._thermal_gain
         temp *= self._a_thermal
-        temp += tss
-        hot = temp > self.max_temperature_C
-        if hot.any():
+        temp += tmp
+        temp += self._thermal_offset
+        if temp.max() > self.max_temperature_C:
             # also catches a RESET_FAULT while still hot: the fault latches again
-            for i in np.flatnonzero(hot & ~(self._error & ErrorBits.OVERTEMPERATURE).astype(bool)):
-                self._latch(int(i), ErrorBits.OVERTEMPERATURE, EmcyCode.OVERTEMPERATURE, t_s)
+            hot = (temp > self.max_temperature_C) & ((self._error & _EB_OVERTEMP) == 0)
+            for i in np.flatnonzero(hot):
+                self._latch(int(i), _EB_OVERTEMP, EmcyCode.OVERTEMPERATURE, t_s)
         # measured torque
         np.copyto(self._tau_meas, out)
         if self.options.torque_noise_std_Nm > 0.0:
@@ -548,10 +611,27 @@ class ActuatorBank:
     def state(self, i: int) -> ActuatorStateFrame:
         """Return the STATE frame content of actuator ``i`` after the last :meth:`step`."""
         return ActuatorStateFrame(
-            q=float(self._q_enc[i]), dq=float(self._dq_enc[i]), tau=float(self._tau_meas[i]),
-            temperature_C=float(self._temperature[i]), status=int(self.status[i]),
-            error=int(self._error[i]), counter=int(self._counter[i]),
-            nmt_state=int(self._state[i]))
+            float(self._q_enc[i]), float(self._dq_enc[i]), float(self._tau_meas[i]),
+            float(self._temperature[i]), self._status_of(i), int(self._counter[i]),
+            int(self._error[i]), int(self._state[i]))
+
+    def states(self) -> list[ActuatorStateFrame]:
+        """Return the STATE frame contents of every actuator (faster than n :meth:`state`)."""
+        return [ActuatorStateFrame(*f) for f in zip(
+            self._q_enc.tolist(), self._dq_enc.tolist(), self._tau_meas.tolist(),
+            self._temperature.tolist(), self.status.tolist(), self._counter.tolist(),
+            self._error.tolist(), self._state.tolist(), strict=True)]
+
+    def _status_of(self, i: int) -> int:
+        st = int(self._state[i])
+        bits = _SB_SATURATED if self._saturated[i] else 0
+        if st == _ENABLED:
+            bits |= _SB_ENABLED
+        elif st == _WATCHDOG:
+            bits |= _SB_ENABLED | _SB_WATCHDOG
+        elif st == _FAULT:
+            bits |= _SB_FAULT
+        return bits
 
     def nmt_state(self, i: int) -> NmtState:
         """Drive state of actuator ``i``."""
@@ -590,12 +670,8 @@ class ActuatorBank:
     @property
     def status(self) -> IntArray:
         """:class:`hal.types.StatusBits` per actuator (a new array)."""
-        st = self._state
-        out = np.zeros(self.n, dtype=np.int64)
-        out[(st == NmtState.ENABLED) | (st == NmtState.WATCHDOG_DAMPING)] |= StatusBits.ENABLED
-        out[st == NmtState.WATCHDOG_DAMPING] |= StatusBits.WATCHDOG
-        out[st == NmtState.FAULT] |= StatusBits.FAULT
-        out[self._saturated] |= StatusBits.SATURATED
+        out = _STATUS_OF_STATE[self._state]
+        out[self._saturated] |= _SB_SATURATED
         return out
 
     @property

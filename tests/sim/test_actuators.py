@@ -441,3 +441,20 @@ def test_decoded_codec_frames_drive_the_bank(anymal: RobotDescription) -> None:
                                                  s.counter, s.error))
     assert back.counter == 11 and back.status == StatusBits.ENABLED
     assert back.q == pytest.approx(q_stand, abs=1e-4)
+
+
+def test_states_bulk_matches_state(anymal: RobotDescription) -> None:
+    bank = enabled_bank(anymal)
+    z = np.zeros(bank.n)
+    bank.apply_command(0, cmd(tau_ff=39.0, q_ref=0.3, kp=400.0, counter=2),
+                       0.0)
+    bank.inject_fault(5, ActuatorFaultKind.INTERNAL, 0.0)
+    for k in range(150):  # past the watchdog for the joints without commands
+        bank.apply_command(0, cmd(tau_ff=39.0, q_ref=0.3, kp=400.0, counter=2), k * DT)
+        bank.step(z + 0.01, z + 0.1, k * DT)
+    bulk = bank.states()
+    assert bulk == [bank.state(i) for i in range(bank.n)]
+    assert bulk[0].status == StatusBits.ENABLED | StatusBits.SATURATED
+    assert bulk[5].status == StatusBits.FAULT and bulk[5].nmt_state == NmtState.FAULT
+    assert bulk[1].status == StatusBits.ENABLED | StatusBits.WATCHDOG
+    np.testing.assert_array_equal(bank.status, [s.status for s in bulk])

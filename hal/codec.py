@@ -38,7 +38,8 @@ from hal.errors import EncodeRangeError, MalformedFrameError, ProtocolError
 from hal.types import JointMode
 
 __all__ = [
-    "DBC_PATH", "IMU_ACCEL_ID", "IMU_GYRO_ID", "IMU_QUAT_ID", "LAYOUTS", "NODE_MAX", "NODE_MIN",
+    "DBC_PATH", "DECODERS", "ENCODERS", "FRAME_DLC", "IMU_ACCEL_ID", "IMU_GYRO_ID", "IMU_QUAT_ID",
+    "LAYOUTS", "NODE_MAX", "NODE_MIN",
     "SIGNAL_RANGES", "CommandFields", "CommandMode", "ControlCode", "ControlFields", "EmcyCode",
     "EmcyFields", "FrameKind", "HeartbeatFields", "ImuAccelFields", "ImuGyroFields",
     "ImuQuatFields", "ImuStatusBits", "NmtState", "SignalSpec", "StateFields", "bench_codec",

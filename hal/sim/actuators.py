@@ -12,8 +12,10 @@ step (the *actuator rate*, ``dt_s``, e.g. 0.5 ms) it runs, for all ``n`` actuato
        DAMPING  tau_cmd = -kd dq_enc
        OFF      tau_cmd = 0
 
-   replaced by the drive state: DISABLED -> 0; WATCHDOG_DAMPING and FAULT ->
-   ``-kd_safe dq_motor`` (the motor-side velocity, which no joint-encoder fault can corrupt),
+   replaced by the drive state: DISABLED -> 0; WATCHDOG_DAMPING -> ``-kd_safe dq_motor``,
+   FAULT -> ``-kd_fault dq_motor`` (fixed gains of :class:`ActuatorBankOptions`, both
+   2 N·m·s/rad by default; ``dq_motor`` is the physics velocity, which no joint-encoder fault
+   can corrupt),
 4. saturation of ``tau_cmd`` to ``±tau_max`` (status SATURATED while clipping),
 5. a first-order torque loop of cut-off ``torque_bandwidth_Hz`` discretised exactly for a
    zero-order-hold input: ``tau[k+1] = a tau[k] + (1 - a) tau_cmd[k]``, ``a = exp(-2π f dt)``,
@@ -25,7 +27,8 @@ The torque returned by :meth:`ActuatorBank.step` is the filtered, saturated join
 to apply in the physics; the measured torque reported in the state frame is the same torque
 plus optional white sensor noise.
 
-Drive states (CANopen-like NMT state of each actuator, carried by the state/heartbeat frames):
+Drive states (CANopen-like NMT state of each actuator, carried by the HEARTBEAT frame; the
+torque column is the target before saturation and the torque filter):
 
 =================  ===========================  ===================================================
 state              torque                       leaves on
@@ -40,8 +43,9 @@ FAULT              ``-kd_fault dq``             RESET_FAULT -> DISABLED (latched
                                                 ENABLE needed again); ENABLE/DISABLE ignored
 =================  ===========================  ===================================================
 
-Faults are: OVERTEMPERATURE (thermal estimate), ENCODER (stuck-encoder plausibility or
-injected), OVERCURRENT and INTERNAL (injected). A fault whose cause persists after RESET_FAULT
+Faults are: OVERTEMPERATURE (thermal estimate), ENCODER (injected, or a stuck encoder whose
+frozen reading is more than ``encoder_plausibility_rad``, default 0.02 rad, from the motor-side
+position), OVERCURRENT and INTERNAL (injected). A fault whose cause persists after RESET_FAULT
 (still too hot, encoder still implausible) latches again at the next step. Commands are
 validated and stored in every state (and their counter echoed), but drive torque only in
 ENABLED (and, by resuming, from WATCHDOG_DAMPING).

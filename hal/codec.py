@@ -27,6 +27,7 @@ IMU frame (orientation IMU frame -> world, quaternion (x, y, z, w)).
 from __future__ import annotations
 
 import timeit
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import Enum, IntEnum
 from numbers import Real
@@ -828,7 +829,7 @@ def decode_imu_accel(data: Payload) -> ImuAccelFields:
 
 del _K
 
-ENCODERS: dict[FrameKind, Any] = {
+ENCODERS: dict[FrameKind, Callable[..., bytes]] = {
     FrameKind.COMMAND: encode_command, FrameKind.STATE: encode_state,
     FrameKind.CONTROL: encode_control, FrameKind.HEARTBEAT: encode_heartbeat,
     FrameKind.EMCY: encode_emcy, FrameKind.IMU_QUAT: encode_imu_quat,
@@ -836,7 +837,7 @@ ENCODERS: dict[FrameKind, Any] = {
 }
 """Encoder of every frame kind (positional arguments in :data:`LAYOUTS` order)."""
 
-DECODERS: dict[FrameKind, Any] = {
+DECODERS: dict[FrameKind, Callable[[Payload], tuple[Any, ...]]] = {
     FrameKind.COMMAND: decode_command, FrameKind.STATE: decode_state,
     FrameKind.CONTROL: decode_control, FrameKind.HEARTBEAT: decode_heartbeat,
     FrameKind.EMCY: decode_emcy, FrameKind.IMU_QUAT: decode_imu_quat,

@@ -151,8 +151,9 @@ class ActuatorDriver:
         self.counters = DriverCounters(n, tuple(self.buses))
         self.health = dict.fromkeys(self.buses, BusHealth.OK)
         self.emcy_events: list[EmcyEvent] = []
-        self.load = BusLoadMeter(list(self.buses), clock=clock, bitrate_bps=desc.can.bitrate_bps,
-                                 fd=desc.can.fd, data_bitrate_bps=desc.can.data_bitrate_bps)
+        self.load = BusLoadMeter(bitrate=desc.can.bitrate_bps,
+                                 data_bitrate=desc.can.data_bitrate_bps if desc.can.fd else None,
+                                 clock=clock)
         # lookup tables
         self._node_to_joint: dict[tuple[str, int], int] = {
             (a.bus, a.node_id): a.joint_index for a in desc.can.actuators}
@@ -171,6 +172,8 @@ class ActuatorDriver:
         self._sent_once = False
         self._answered = np.zeros(n, dtype=bool)
         self._last_rx = dict.fromkeys(self.buses, -np.inf)
+        # per bus: time of the oldest send not followed by any received frame (inf: none)
+        self._waiting_since = dict.fromkeys(self.buses, np.inf)
         self._imu_parts = {"quat": -1.0, "gyro": -1.0, "accel": -1.0}
         self._control_seq = 0
         self._heartbeat: dict[int, tuple[int, int, float]] = {}  # joint -> (nmt, seq, t)
@@ -223,6 +226,9 @@ class ActuatorDriver:
         self._answered[:] = False
         self._sent_once = True
         now = self.clock()
+        for b, t in self._waiting_since.items():
+            if t == np.inf:
+                self._waiting_since[b] = now
         for i in range(self.n):
             msg = self._msgs[i]
             msg.data = bytearray(codec.encode_command(
@@ -252,7 +258,7 @@ class ActuatorDriver:
             self.health[bus_name] = BusHealth.ERROR
             return
         self.counters.tx_frames += 1
-        self.load.count(bus_name, len(msg.data))
+        self.load.record(bus_name, len(msg.data), bool(msg.is_fd))
         if self.frame_logger is not None:
             self.frame_logger.on_message_received(_copy_msg(msg))
 
@@ -319,7 +325,8 @@ class ActuatorDriver:
             self.counters.rx_own_echo += 1  # udp_multicast delivers our own frames
             return
         self._last_rx[bus_name] = now
-        self.load.count(bus_name, len(msg.data))
+        self._waiting_since[bus_name] = np.inf
+        self.load.record(bus_name, len(msg.data), bool(msg.is_fd))
         if self.frame_logger is not None:
             lm = _copy_msg(msg)
             lm.channel = bus_name
@@ -402,16 +409,15 @@ class ActuatorDriver:
         self.counters.imu_frames += 1
 
     def _update_health(self, now: float) -> None:
-        for b, last in self._last_rx.items():
-            expecting = self._sent_once
-            silent = expecting and now - last > self.silence_timeout_s
+        for b, since in self._waiting_since.items():
+            silent = now - since > self.silence_timeout_s
             h = self.health[b]
             if silent and h is not BusHealth.SILENT:
                 self.health[b] = BusHealth.SILENT
                 self.counters.bus_silent_events[b] += 1
                 log.warning("bus %s silent for > %.0f ms (bus-off? cable? actuators off?)",
                             b, 1e3 * self.silence_timeout_s)
-            elif not silent and h is not BusHealth.OK and now - last < self.silence_timeout_s:
+            elif not silent and h is not BusHealth.OK and since == np.inf:
                 if h is BusHealth.SILENT:
                     self.counters.bus_recoveries[b] += 1
                     log.info("bus %s recovered", b)

@@ -359,7 +359,6 @@ class SimBank:
 
     def _send_imu(self) -> None:
         d, ix = self.data, self.index
-        mujoco.mj_rnePostConstraint(self.model, d)
         quat = d.sensordata[ix.imu_quat_adr:ix.imu_quat_adr + 4]
         gyro = d.sensordata[ix.imu_gyro_adr:ix.imu_gyro_adr + 3]
         acc = d.sensordata[ix.imu_accel_adr:ix.imu_accel_adr + 3]

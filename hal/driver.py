@@ -80,6 +80,7 @@ class DriverCounters:
     nonfinite_commands: int = 0
     imu_frames: int = 0
     imu_lost: int = 0
+    """Receives (ticks) in which no IMU frame arrived."""
 
     def __post_init__(self) -> None:
         self.state_frames = np.zeros(self.n, dtype=np.int64)
@@ -176,6 +177,7 @@ class ActuatorDriver:
         self._waiting_since = dict.fromkeys(self.buses, np.inf)
         self._imu_parts = {"quat": -1.0, "gyro": -1.0, "accel": -1.0}
         self._control_seq = 0
+        self._imu_frames_seen = 0
         self._heartbeat: dict[int, tuple[int, int, float]] = {}  # joint -> (nmt, seq, t)
         # limits of the final clamp: the description's, narrowed to what the frame can carry
         rng = codec.SIGNAL_RANGES[codec.FrameKind.COMMAND]
@@ -285,6 +287,9 @@ class ActuatorDriver:
                     self._drain_bus(b)
         now = self.clock()
         if self._sent_once:
+            if self.counters.imu_frames == self._imu_frames_seen:
+                self.counters.imu_lost += 1
+            self._imu_frames_seen = self.counters.imu_frames
             missed = ~self._answered
             if missed.any():
                 self.counters.lost[missed] += 1

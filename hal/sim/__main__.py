@@ -22,9 +22,10 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from hal.description import load_description
+from hal.description import RobotDescription, load_description
 from hal.errors import BusError, DescriptionError
 from hal.sim.bank import BankConfig, PushProfile, SimBank
+from hal.sim.faults import FaultConfig
 from hal.sim.imu import ImuNoiseConfig
 from hal.sim.model import BoxSpec, SceneConfig
 from hal.transport import INTERFACES, TransportConfig, close_buses, open_buses
@@ -82,7 +83,8 @@ def _box(tbl: dict[str, Any], where: str) -> BoxSpec:
 
 
 def bank_config_from(args: argparse.Namespace, scenario: dict[str, Any],
-                     initial: tuple[float, tuple[float, ...]] | None) -> BankConfig:
+                     initial: tuple[float, tuple[float, ...]] | None,
+                     desc: RobotDescription) -> BankConfig:
     """Build the bank configuration from arguments and a scenario."""
     push = None
     if "push" in scenario:
@@ -102,7 +104,11 @@ def bank_config_from(args: argparse.Namespace, scenario: dict[str, Any],
             obstacle=_box(scenario["obstacle"], "obstacle") if "obstacle" in scenario else None,
             floor_friction=scenario.get("floor_friction"))
     imu = ImuNoiseConfig.from_mapping(scenario["imu"]) if "imu" in scenario else ImuNoiseConfig()
+    faults = (FaultConfig.from_mapping(scenario["faults"], joint_names=desc.joint_names,
+                                       bus_names=[b.name for b in desc.can.buses])
+              if "faults" in scenario else None)
     return BankConfig(
+        faults=faults,
         mode=args.mode, control_rate_hz=args.rate, physics_dt_s=args.physics_dt,
         lockstep_timeout_s=args.lockstep_timeout, push=push, scene=scene, imu_noise=imu,
         seed=args.seed,
@@ -124,13 +130,7 @@ def main(argv: list[str] | None = None) -> int:
 
             q = build_model(desc).q_on_prongs()
             initial = (float(q[2]) + 0.002, tuple(float(x) for x in q[7:]))
-        cfg = bank_config_from(args, scenario, initial)
-        injector = None
-        if "faults" in scenario:
-            from hal.sim.faults import FaultConfig, FrameFaultInjector
-
-            injector = FrameFaultInjector(FaultConfig.from_mapping(scenario["faults"]),
-                                          seed=args.seed)
+        cfg = bank_config_from(args, scenario, initial, desc)
     except (DescriptionError, ValueError, KeyError, TypeError) as exc:
         print(f"hal.sim: configuration error: {exc}", file=sys.stderr)
         return 2
@@ -141,10 +141,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"hal.sim: {exc}", file=sys.stderr)
         return 3
     try:
-        kwargs: dict[str, Any] = {}
-        if injector is not None:
-            kwargs = injector.bank_hooks()
-        bank = SimBank(desc, buses, cfg, **kwargs)
+        bank = SimBank(desc, buses, cfg)
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: bank.stop_event.set())
         if args.ready_file is not None:
@@ -153,8 +150,6 @@ def main(argv: list[str] | None = None) -> int:
                  args.interface, args.mode, args.rate, cfg.substeps)
         bank.run(duration_s=args.duration)
         summary = bank.summary()
-        if injector is not None:
-            summary["injected"] = injector.counts()
         if args.summary is not None:
             args.summary.write_text(json.dumps(summary, indent=2))
         log.info("sim bank done at t = %.3f s", bank.t_s)

@@ -22,6 +22,7 @@ in-process tests and is summarised in :meth:`SimBank.summary`.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import threading
@@ -40,6 +41,7 @@ from hal.description import RobotDescription
 from hal.errors import MalformedFrameError, ProtocolError
 from hal.sim import conventions as conv
 from hal.sim.actuators import ActuatorBank, ActuatorBankOptions
+from hal.sim.faults import FaultConfig, FrameFaultInjector, ScheduledFaults, total_counts
 from hal.sim.imu import ImuModel, ImuNoiseConfig
 from hal.sim.model import SceneConfig, build_mujoco_model, contact_forces
 
@@ -113,6 +115,7 @@ class BankConfig:
         imu_noise: IMU error model.
         actuator_options: Drive options (watchdog damping...).
         heartbeat_period_s: Period of unsolicited heartbeats [s].
+        faults: Fault injection (frame drops/delays/corruption, bus-off, device faults).
         seed: Seed of every random generator of the bank.
     """
 
@@ -127,6 +130,7 @@ class BankConfig:
     imu_noise: ImuNoiseConfig = field(default_factory=ImuNoiseConfig)
     actuator_options: ActuatorBankOptions = field(default_factory=ActuatorBankOptions)
     heartbeat_period_s: float = 0.1
+    faults: FaultConfig | None = None
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -144,9 +148,6 @@ class BankConfig:
     def substeps(self) -> int:
         """Physics steps per control period."""
         return max(1, round(1.0 / (self.control_rate_hz * self.physics_dt_s)))
-
-
-FrameFilter = Callable[[can.Message, float], list[can.Message]]
 
 
 @dataclass
@@ -178,15 +179,11 @@ class SimBank:
         buses: ``{bus name: python-can bus}``, opened by the entry point.
         config: Bank behaviour.
         clock: Wall clock for realtime mode and lockstep timeouts [s].
-        outgoing_filter: Optional fault injector for frames the bank sends (returns the frames
-            to actually send: none, one, a corrupted copy...).
-        incoming_filter: Same for frames the bank receives.
     """
 
     def __init__(self, desc: RobotDescription, buses: Mapping[str, can.BusABC],
-                 config: BankConfig | None = None, *, clock: Callable[[], float] = time.monotonic,
-                 outgoing_filter: FrameFilter | None = None,
-                 incoming_filter: FrameFilter | None = None) -> None:
+                 config: BankConfig | None = None, *,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.desc = desc
         self.config = cfg = config or BankConfig()
         missing = [b.name for b in desc.can.buses if b.name not in buses]
@@ -194,8 +191,6 @@ class SimBank:
             raise ValueError(f"no bus object for {missing}")
         self.buses = dict(buses)
         self.clock = clock
-        self.outgoing_filter = outgoing_filter
-        self.incoming_filter = incoming_filter
         self.model, self.index = build_mujoco_model(desc, timestep_s=cfg.physics_dt_s,
                                                     scene=cfg.scene)
         self.data = mujoco.MjData(self.model)
@@ -203,6 +198,15 @@ class SimBank:
         self.actuators = ActuatorBank(desc, cfg.physics_dt_s, cfg.actuator_options, rng=rng)
         self.imu = ImuModel(cfg.imu_noise, np.random.default_rng(cfg.seed + 1))
         self.counters = BankCounters()
+        self.injectors: dict[str, FrameFaultInjector] = {}
+        self.scheduled: ScheduledFaults | None = None
+        if cfg.faults is not None:
+            rngs = np.random.default_rng(cfg.seed + 2).spawn(len(self.buses))
+            if cfg.faults.frame_faults:
+                self.injectors = {b: FrameFaultInjector(cfg.faults, b, r)
+                                  for b, r in zip(self.buses, rngs, strict=True)}
+            self.scheduled = ScheduledFaults(cfg.faults, desc.joint_names)
+        self.fault_log: list[str] = []
         self.n = desc.n_joints
         self._by_node = {(a.bus, a.node_id): a.joint_index for a in desc.can.actuators}
         self._bus_of = [""] * self.n
@@ -215,6 +219,7 @@ class SimBank:
         self._any_command = False
         self._next_heartbeat = 0.0
         self._imu_counter = 0
+        self._emcy_counter = 0
         self.t_s = 0.0
         self._tau = np.zeros(self.n)
         self._push_vec = np.zeros(3)
@@ -280,8 +285,8 @@ class SimBank:
                     break
                 if msg is None:
                     break
-                msgs = [msg] if self.incoming_filter is None else self.incoming_filter(msg,
-                                                                                       self.t_s)
+                inj = self.injectors.get(name)
+                msgs = [msg] if inj is None else inj.filter_incoming(msg, self.t_s)
                 for m in msgs:
                     self._on_frame(name, m)
 
@@ -320,7 +325,11 @@ class SimBank:
         msg = can.Message(arbitration_id=arbitration_id, is_extended_id=False, data=data,
                           timestamp=self.t_s, is_fd=self.desc.can.fd,
                           bitrate_switch=self.desc.can.fd)
-        msgs = [msg] if self.outgoing_filter is None else self.outgoing_filter(msg, self.t_s)
+        inj = self.injectors.get(bus_name)
+        msgs = [msg] if inj is None else inj.filter_outgoing(msg, self.t_s)
+        self._transmit(bus_name, msgs)
+
+    def _transmit(self, bus_name: str, msgs: list[can.Message]) -> None:
         for m in msgs:
             try:
                 self.buses[bus_name].send(m, timeout=0.001)
@@ -338,6 +347,7 @@ class SimBank:
     def send_states(self) -> None:
         """Send STATE frames, the IMU frames, due heartbeats and pending EMCY frames."""
         act = self.actuators
+        self._send_imu()  # first: a driver that waits for the states then has the IMU too
         q, dq, tau, temp = act.q, act.dq, act.tau_measured, act.temperature_C
         status, error, counter = act.status, act.error, act.counter
         for j in range(self.n):
@@ -350,12 +360,15 @@ class SimBank:
             j = ev.node_index
             self._send(self._bus_of[j], codec.emcy_id(self._node_of[j]),
                        codec.encode_emcy(int(ev.error_code), int(ev.error_bits) & 0xFF,
-                                         int(act.counter[j]) & 0xFF))
-        self._send_imu()
+                                         self._next_emcy_counter()))
         if self.t_s >= self._next_heartbeat:
             self._next_heartbeat = self.t_s + self.config.heartbeat_period_s
             for j in range(self.n):
                 self._send_heartbeat(j)
+
+    def _next_emcy_counter(self) -> int:
+        self._emcy_counter = (self._emcy_counter + 1) & 0xFF
+        return self._emcy_counter
 
     def _send_imu(self) -> None:
         d, ix = self.data, self.index
@@ -381,6 +394,16 @@ class SimBank:
         m, d, ix, act = self.model, self.data, self.index, self.actuators
         push = self.config.push
         dt = self.config.physics_dt_s
+        for name, inj in self.injectors.items():
+            rel = inj.release_due(self.t_s)
+            self._transmit(name, rel.outgoing)
+            for msg in rel.incoming:
+                self._on_frame(name, msg)
+        if self.scheduled is not None:
+            changes = self.scheduled.apply(self.t_s, act, self.imu)
+            for c in changes:
+                log.info("sim bank fault: %s", c)
+            self.fault_log.extend(changes)
         for _ in range(self.config.substeps):
             tau = act.step(self._joint_q(), self._joint_dq(), self.t_s)
             d.ctrl[ix.actuator_ids] = tau
@@ -495,7 +518,10 @@ class SimBank:
                 "watchdog_trips": self.actuators.watchdog_trips.tolist(),
                 "nmt_states": self.actuators.nmt_states.tolist(),
             },
-            "imu_suppressed": int(getattr(self.imu, "suppressed", 0)),
+            "imu_suppressed": int(self.imu.suppressed),
+            "faults": self.fault_log,
+            "injected": (dataclasses.asdict(total_counts(list(self.injectors.values())))
+                         if self.injectors else {}),
         }
 
 

@@ -104,9 +104,9 @@ def run_bench(n_configs: int = 30, seed: int = 0, out_dir: Path | None = None,
                     times["pycapacity"].append(pt)
                     rel["pycapacity"].append(ps / ex.suf_N)
                 if progress:
-                    print(f"\r{key}: {len(sufs)}/{n_configs}", end="", file=sys.stderr)
+                    sys.stderr.write(f"\r{key}: {len(sufs)}/{n_configs}")
             if progress:
-                print(file=sys.stderr)
+                sys.stderr.write("\n")
             cases[key] = {
                 "n": len(sufs), "ik_rejections": rejected, "infeasible_redrawn": n_infeasible,
                 "suf_exact_N": _stats(sufs),

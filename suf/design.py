@@ -11,7 +11,9 @@ Set-up (Sec. III and V of the paper, our reading of it):
 * SUF: the exact method (it is exact and runs in milliseconds; the paper used affine, which is
   also reported at the optima). Search: a grid over the box, then Nelder-Mead from the best.
 * Torque limits: "urdf" = the URDF efforts (legs 80 N·m, Kinova 40/80/40/20/20/20 N·m);
-  "legs40" = the robot description's leg limit 40 N·m (ANYdrive command effort), arm as URDF.
+  "legs40" = the robot description's leg limit 40 N·m (ANYdrive command effort), arm as URDF;
+  "legs40_armx10" = legs 40 N·m and the arm's limits ×10, a labelled what-if that removes the
+  wrist cap so that the legs are what limits (where prongs can help).
 """
 
 from __future__ import annotations
@@ -42,6 +44,8 @@ FloatArray = npt.NDArray[np.float64]
 
 EE_TARGET_M = np.array([0.8, 0.2, 0.4])
 BOUNDS = {"x_f": (0.20, 0.55), "y_f": (0.10, 0.40), "b_z": (0.28, 0.56)}
+#: Torque-limit sets of the study (see the module docstring).
+LIMIT_SETS = ("urdf", "legs40", "legs40_armx10")
 _SIGN = {"LF_FOOT": (1, 1), "LH_FOOT": (-1, 1), "RF_FOOT": (1, -1), "RH_FOOT": (-1, -1)}
 
 
@@ -68,11 +72,13 @@ class DesignEvaluator:
         self.q_stand = desc.q_stand_pinocchio.copy()
         if limits == "urdf":
             tau = np.asarray(self.model.effortLimit[6:], dtype=float)
-        elif limits == "legs40":
+        elif limits in ("legs40", "legs40_armx10"):
             tau = np.asarray(self.model.effortLimit[6:], dtype=float).copy()
             tau[:12] = desc.tau_max_Nm[:12]
+            if limits == "legs40_armx10":
+                tau[12:] *= 10.0
         else:
-            raise ValueError(f"limits: expected 'urdf' or 'legs40', got {limits!r}")
+            raise ValueError(f"limits: expected one of {LIMIT_SETS}, got {limits!r}")
         self.tau_max = tau
         self.limits = limits
         self.prongs = prongs
@@ -132,7 +138,7 @@ class DesignEvaluator:
 
     def _arm_seeds(self) -> list[FloatArray]:
         seeds = [] if self._last_arm is None else [self._last_arm]
-        return seeds + [self.q_stand[19:]] + self._fixed_seeds
+        return [*seeds, self.q_stand[19:], *self._fixed_seeds]
 
     def evaluate(self, x_f: float, y_f: float, b_z: float) -> DesignPoint:
         """Exact SUF [N] at this design (0 if the IK misses by more than 1 mm)."""
@@ -162,10 +168,10 @@ def _optimise(ev: DesignEvaluator, fixed_bz: float | None, n_grid: int,
                 if p.ok and (best is None or p.suf_N > best.suf_N):
                     best = p
                 if progress is not None and k % 10 == 0:
-                    print(f"\r{progress}: grid {k}/{total}", end="", file=sys.stderr)
+                    sys.stderr.write(f"\r{progress}: grid {k}/{total}")
     if best is None:
         if progress is not None:
-            print(f"\r{progress}: no reachable design" + " " * 20, file=sys.stderr)
+            sys.stderr.write(f"\r{progress}: no reachable design" + " " * 20 + "\n")
         z0 = float(zs[0])
         return DesignPoint(float(xs[0]), float(ys[0]), z0, 0.0, False, ev.q_stand, None)
     lo = np.array([BOUNDS["x_f"][0], BOUNDS["y_f"][0], BOUNDS["b_z"][0]])
@@ -187,7 +193,7 @@ def _optimise(ev: DesignEvaluator, fixed_bz: float | None, n_grid: int,
     full = (float(v[0]), float(v[1]), float(fixed_bz if fixed_bz is not None else v[2]))
     refined = ev.evaluate(*full)
     if progress is not None:
-        print(f"\r{progress}: done ({ev.evaluations} evaluations)" + " " * 10, file=sys.stderr)
+        sys.stderr.write(f"\r{progress}: done ({ev.evaluations} evaluations)" + " " * 10 + "\n")
     return refined if refined.ok and refined.suf_N >= best.suf_N else best
 
 
@@ -200,7 +206,7 @@ def run_design(out_dir: Path, quick: bool = False, progress: bool = True,
     optima: dict[str, Any] = {}
     curves: dict[str, Any] = {"b_z": heights.tolist()}
     fig3: dict[str, DesignPoint] = {}
-    for limits in ("urdf", "legs40"):
+    for limits in LIMIT_SETS:
         for prongs in (False, True):
             key = f"{limits}/{'prongs' if prongs else 'no prongs'}"
             ev = DesignEvaluator(prongs, limits)
@@ -220,7 +226,7 @@ def run_design(out_dir: Path, quick: bool = False, progress: bool = True,
                 curve.append(p.suf_N if p.ok else 0.0)
             curves[key] = curve
     gains = {}
-    for limits in ("urdf", "legs40"):
+    for limits in LIMIT_SETS:
         a = np.array(curves[f"{limits}/no prongs"])
         b = np.array(curves[f"{limits}/prongs"])
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -271,10 +277,11 @@ def _plot_fig5(curves: dict[str, Any], heights: FloatArray, out_dir: Path) -> Pa
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
-    for ax, lim, title in zip(axes, ("urdf", "legs40"),
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    for ax, lim, title in zip(axes, LIMIT_SETS,
                               ("URDF limits (legs 80 N·m, wrist 20 N·m)",
-                               "legs 40 N·m (description), arm URDF"), strict=True):
+                               "legs 40 N·m (description), arm URDF",
+                               "what-if: legs 40 N·m, arm limits ×10"), strict=True):
         ax.plot(heights, curves[f"{lim}/no prongs"], "o-", label="no prongs")
         ax.plot(heights, curves[f"{lim}/prongs"], "s-", label="prongs (length = b_z)")
         ax.set_xlabel("base height b_z [m]")

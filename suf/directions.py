@@ -35,7 +35,7 @@ def _local_order(dirs: FloatArray) -> FloatArray:
     Bands of constant z are walked in alternating azimuth order (a boustrophedon).
     """
     n = dirs.shape[0]
-    n_bands = max(1, int(round(np.sqrt(n / 2))))
+    n_bands = max(1, round(np.sqrt(n / 2)))
     band = np.minimum((1.0 - dirs[:, 2]) / 2.0 * n_bands, n_bands - 1).astype(int)
     az = np.arctan2(dirs[:, 1], dirs[:, 0])
     key = np.where(band % 2 == 0, az, -az)

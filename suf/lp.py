@@ -49,12 +49,12 @@ class SupportLP:
 
     Args:
         ray: add the two equality rows that pin F to a direction (for :meth:`ray`).
-        time_limit_s: HiGHS time limit per LP [s].
+        iteration_limit: simplex iteration cap per LP.
         reuse_basis: start each new configuration from the previous configuration's last
             basis (same dimensions); consecutive control ticks then need few iterations.
     """
 
-    def __init__(self, ray: bool = False, time_limit_s: float = 5.0,
+    def __init__(self, ray: bool = False, iteration_limit: int = 100_000,
                  reuse_basis: bool = True) -> None:
         self._h = hcore._Highs()
         h = self._h
@@ -64,7 +64,8 @@ class SupportLP:
         # Primal simplex: a changed objective keeps the previous basis primal feasible.
         h.setOptionValue("simplex_strategy", 4)
         h.setOptionValue("simplex_scale_strategy", 0)
-        h.setOptionValue("time_limit", float(time_limit_s))
+        # HiGHS' time_limit counts the instance's whole lifetime, so bound iterations instead.
+        h.setOptionValue("simplex_iteration_limit", int(iteration_limit))
         self._ray = ray
         self._n_cols = 0
         self._n_rows = 0

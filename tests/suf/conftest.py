@@ -3,12 +3,11 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
+from _suf_models import box_model
 
 from suf.models import load_model
 from suf.problem import ContactPoint, ProblemBuilder
 from suf.scenarios import sample_configurations
-
-from _suf_models import box_model
 
 
 @pytest.fixture(scope="session")

@@ -3,15 +3,20 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
+from _suf_models import G0, box_model
 from scipy.optimize import linprog
 
-from suf import (AffineSolver, ExactSolver, FibonacciSolver, QuadraticSolver, SingleSolver,
-                 compute_suf)
+from suf import (
+    AffineSolver,
+    ExactSolver,
+    FibonacciSolver,
+    QuadraticSolver,
+    SingleSolver,
+    compute_suf,
+)
 from suf.lp import SupportLP
 from suf.models import load_model
 from suf.problem import ContactPoint, ProblemBuilder, tangent_basis
-
-from _suf_models import G0, box_model
 
 
 def box_suf(mass: float, mu: float) -> float:
@@ -20,7 +25,7 @@ def box_suf(mass: float, mu: float) -> float:
 
 
 def test_box_exact_matches_closed_form(box):
-    model, builder, q = box
+    _, builder, q = box
     res = ExactSolver().solve(builder.build(q))
     assert res.status == "optimal"
     assert res.suf_N == pytest.approx(box_suf(10.0, 0.7), rel=1e-6)
@@ -32,7 +37,7 @@ def test_box_exact_matches_closed_form(box):
 
 
 def test_box_other_methods_bound_exact(box):
-    model, builder, q = box
+    _, builder, q = box
     prob = builder.build(q)
     exact = box_suf(10.0, 0.7)
     assert AffineSolver().solve(prob).suf_N <= exact * (1 + 1e-6)
@@ -141,25 +146,20 @@ def test_complete_polytope_is_the_rfp(scenario_problems):
 
 
 def test_normal_forces_carry_the_weight_at_zero_force(scenario_problems):
-    for name, s, builder, prob in scenario_problems:
+    for name, s, builder, _ in scenario_problems:
+        # force_bound_N = 0 pins F = 0; any feasible λ must carry the whole weight.
+        b0 = ProblemBuilder(builder.model, s.contacts, s.end_effector, 0.7, force_bound_N=0.0)
         lp = SupportLP()
-        lp.load(prob)
-        out = lp.support(np.zeros(3))
-        assert out.status == "optimal"
-        # F = 0 exactly: fix it through the ray LP with f = 0 (max f·0 == any feasible point)
-        model = builder.model
-        mass = sum(inert.mass for inert in model.inertias)
-        ray = SupportLP(ray=True)
-        ray.load(prob)
-        o2 = ray.ray(np.array([0.0, 0.0, 1.0]))
-        F = o2.F
-        # Vertical balance with F: Σλ_z + F_z = m g
-        lam = o2.lam.reshape(-1, 3)
-        assert lam[:, 2].sum() + F[2] == pytest.approx(mass * 9.81, rel=1e-6), name
+        lp.load(b0.build(s.q))
+        out = lp.support(np.array([1.0, 0.0, 0.0]))
+        assert out.status == "optimal", name
+        assert np.allclose(out.F, 0.0)
+        mass = sum(inert.mass for inert in builder.model.inertias)
+        assert out.lam.reshape(-1, 3)[:, 2].sum() == pytest.approx(mass * 9.81, rel=1e-6), name
 
 
 def test_weight_alone(box):
-    model, builder, q = box
+    _, builder, q = box
     prob = builder.build(q)
     lam = np.linalg.lstsq(prob.G, prob.g, rcond=None)[0]
     assert prob.is_feasible(np.zeros(3), lam)

@@ -375,9 +375,10 @@ def parse_description(data: Mapping[str, Any], source: Path) -> RobotDescription
         extra = sorted(set(order) - set(urdf_joints))
         raise r.fail("joints.order", f"does not match the URDF's actuated joints "
                      f"(missing: {missing}, not in URDF: {extra})")
-    if list(order) != sorted(order, key=_pinocchio_sort_key(urdf_path)):
+    expected_order = sorted(order, key=_pinocchio_sort_key(urdf_path))
+    if list(order) != expected_order:
         raise r.fail("joints.order", "must be pinocchio's joint order (depth-first, siblings "
-                     "sorted by name): " + ", ".join(sorted(order, key=_pinocchio_sort_key(urdf_path))))
+                     "sorted by name): " + ", ".join(expected_order))
 
     limits_tbl = r.table(data, "limits")
     for k in limits_tbl:
@@ -385,7 +386,8 @@ def parse_description(data: Mapping[str, Any], source: Path) -> RobotDescription
             raise r.fail(f"limits.{k}", "matches no joint (use a joint name or a suffix like HAA)")
     limits: list[JointLimits] = []
     for j in order:
-        key = j if j in limits_tbl else next((k for k in limits_tbl if j.endswith("_" + k)), None)
+        key: str | None = (j if j in limits_tbl else
+                           next((k for k in limits_tbl if j.endswith("_" + k)), None))
         if key is None:
             raise r.fail(f"limits.{j}", "no limits for this joint (add [limits.<joint or suffix>])")
         where = f"limits.{key}"

@@ -454,9 +454,9 @@ class ActuatorDriver:
                     f"(last NMT states {states}); is the sim bank running / are the "
                     f"actuators powered and the buses {sorted(set(self._joint_bus))} up?")
             for b in self.buses:
-                msg = self._recv(b, 0.001)
-                if msg is not None:
-                    self._handle(b, msg)
+                reply = self._recv(b, 0.001)
+                if reply is not None:
+                    self._handle(b, reply)
 
     def enable(self, timeout_s: float = 1.0) -> None:
         """Enable every actuator; wait for each heartbeat to acknowledge (ENABLED).

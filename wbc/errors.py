@@ -31,7 +31,7 @@ class WbcError(Exception):
 class FailedQp:
     """The dense QP of one hierarchy level, in its reduced coordinates, as given to the solver.
 
-    ``minimize ½ zᵀ H z + gᵀ z  s.t.  l ≤ C z ≤ u``, with the decision vector of the full
+    ``minimize ½ zᵀ H z + gᵀ z  s.t.  lb ≤ C z ≤ ub``, with the decision vector of the full
     problem ``x = x0 + Z z`` (the level's slack variables, if any, are the last entries of z).
     Arrays are copies, safe to keep.
     """
@@ -39,8 +39,8 @@ class FailedQp:
     H: FloatArray
     g: FloatArray
     C: FloatArray
-    l: FloatArray
-    u: FloatArray
+    lb: FloatArray
+    ub: FloatArray
     x0: FloatArray
     Z: FloatArray
 
@@ -84,7 +84,7 @@ class SolverError(WbcError):
 
 
 class InfeasibleProblem(SolverError):
-    """The hard constraints of level 1 (EoM, contacts, friction, torque bounds) admit no solution."""
+    """The hard constraints of level 1 (EoM, contacts, friction, torque bounds) have no solution."""
 
 
 class NonFiniteInput(WbcError, ValueError):

@@ -57,16 +57,16 @@ _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 @dataclass(frozen=True)
 class Level:
-    """One priority level: minimise ``‖w ∘ (A x − b)‖²`` subject to ``l ≤ C x ≤ u``.
+    """One priority level: minimise ``‖w ∘ (A x − b)‖²`` subject to ``lb ≤ C x ≤ ub``.
 
     At level 0 (dynamic feasibility) both are hard: ``A x = b`` (in the least-squares sense if
-    inconsistent) and ``l ≤ C x ≤ u``. At lower levels the inequalities are soft (slack
+    inconsistent) and ``lb ≤ C x ≤ ub``. At lower levels the inequalities are soft (slack
     variables, fixed once the level is solved) and every level-0 inequality stays hard.
 
     Attributes:
         name: Level name.
         A, b, w: Stacked equality rows of the level's tasks, with per-row weights.
-        C, l, u: Stacked inequality rows (±inf allowed in l, u).
+        C, lb, ub: Stacked inequality rows (±inf allowed).
         task_names: Names of the tasks, in row order.
         eq_rows, in_rows: Row range of each task in A and in C (``(start, stop)`` pairs).
     """
@@ -76,8 +76,8 @@ class Level:
     b: FloatArray
     w: FloatArray
     C: FloatArray
-    l: FloatArray
-    u: FloatArray
+    lb: FloatArray
+    ub: FloatArray
     task_names: tuple[str, ...] = ()
     eq_rows: tuple[tuple[int, int], ...] = ()
     in_rows: tuple[tuple[int, int], ...] = ()
@@ -111,14 +111,14 @@ class Level:
             mi += t.n_in
         if len(tasks) == 1:
             t = tasks[0]
-            A, b, w, C, lo, up = t.A, t.b, t.weight, t.C, t.l, t.u
+            A, b, w, C, lo, up = t.A, t.b, t.weight, t.C, t.lb, t.ub
         elif tasks:
             A = np.concatenate([t.A for t in tasks])
             b = np.concatenate([t.b for t in tasks])
             w = np.concatenate([t.weight for t in tasks])
             C = np.concatenate([t.C for t in tasks])
-            lo = np.concatenate([t.l for t in tasks])
-            up = np.concatenate([t.u for t in tasks])
+            lo = np.concatenate([t.lb for t in tasks])
+            up = np.concatenate([t.ub for t in tasks])
         else:
             A, C = np.zeros((0, n)), np.zeros((0, n))
             b = w = lo = up = np.zeros(0)
@@ -250,7 +250,8 @@ class LevelBuilder:
 
         Args:
             data: pinocchio data after compute_terms.
-            q, v: The state (checked for NaN/inf, kept in the problem).
+            q: Configuration (checked for NaN/inf, kept in the problem).
+            v: Velocity (checked for NaN/inf, kept in the problem).
             contacts: Active contacts (feet and prongs), in the order of λ.
             tasks_by_level: Four task lists for levels 2–5 (torso angular, torso linear, swing
                 feet, extra level-5 tasks). The torque-minimisation and force-regularisation

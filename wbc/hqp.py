@@ -109,7 +109,7 @@ class HqpSolution:
     backend: str
 
     def no_freedom_levels(self) -> tuple[int, ...]:
-        """Indices of the levels skipped because no freedom was left."""
+        """Return the indices of the levels skipped because no freedom was left."""
         return tuple(i for i, r in enumerate(self.levels) if r.status == "no_freedom")
 
 
@@ -180,7 +180,7 @@ class QpResult:
 
 
 class QpBackend(Protocol):
-    """A dense QP solver ``min ½zᵀHz + gᵀz s.t. l ≤ Cz ≤ u`` reused across ticks by key."""
+    """A dense QP solver ``min ½zᵀHz + gᵀz s.t. lb ≤ Cz ≤ ub`` reused across ticks by key."""
 
     name: str
 
@@ -190,8 +190,8 @@ class QpBackend(Protocol):
         H: FloatArray,
         g: FloatArray,
         C: FloatArray,
-        l: FloatArray,
-        u: FloatArray,
+        lb: FloatArray,
+        ub: FloatArray,
         z_guess: FloatArray | None,
     ) -> QpResult:
         """Solve; ``key`` = (level, n, rows) selects the preallocated workspace."""
@@ -230,8 +230,8 @@ class ProxsuiteBackend:
         H: FloatArray,
         g: FloatArray,
         C: FloatArray,
-        l: FloatArray,
-        u: FloatArray,
+        lb: FloatArray,
+        ub: FloatArray,
         z_guess: FloatArray | None,
     ) -> QpResult:
         """Solve one level's QP (see :class:`QpBackend`)."""
@@ -245,10 +245,11 @@ class ProxsuiteBackend:
             s.max_iter = self.max_iter
             s.verbose = False
             s.initial_guess = self._proxqp.InitialGuess.WARM_START
-            qp.init(H, g, None, None, C, l, u, compute_preconditioner=True)  # type: ignore[attr-defined]
+            s.eps_primal_inf = getattr(self, "_pinf", 1e-4)
+            qp.init(H, g, None, None, C, lb, ub, compute_preconditioner=True)  # type: ignore[attr-defined]
             self._qps[key] = qp
         else:
-            qp.update(H, g, None, None, C, l, u,  # type: ignore[attr-defined]
+            qp.update(H, g, None, None, C, lb, ub,  # type: ignore[attr-defined]
                       update_preconditioner=self.update_preconditioner)
         qp.solve(z_guess, None, self._duals.get(key))  # type: ignore[attr-defined]
         res = qp.results  # type: ignore[attr-defined]
@@ -295,14 +296,14 @@ class DaqpBackend:
         H: FloatArray,
         g: FloatArray,
         C: FloatArray,
-        l: FloatArray,
-        u: FloatArray,
+        lb: FloatArray,
+        ub: FloatArray,
         z_guess: FloatArray | None,
     ) -> QpResult:
         """Solve one level's QP (see :class:`QpBackend`)."""
         inf = self._INF
-        lo = np.maximum(l, -inf)
-        up = np.minimum(u, inf)
+        lo = np.maximum(lb, -inf)
+        up = np.minimum(ub, inf)
         Cc = np.ascontiguousarray(C)
         model = self._models.get(key)
         if model is None:
@@ -331,28 +332,28 @@ class DaqpBackend:
 
 
 def _first_non_finite(levels: Sequence[Level]) -> str | None:
-    """Name the first NaN/inf field of the levels (NaN only for the bounds l, u)."""
+    """Name the first NaN/inf field of the levels (NaN only for the bounds lb, ub)."""
     for i, lv in enumerate(levels):
         for fname in ("A", "b", "w", "C"):
             arr = getattr(lv, fname)
             if arr.size and not np.isfinite(arr).all():
                 return f"level {i} ({lv.name}).{fname}{_task_of(lv, fname, arr)}"
-        for fname in ("l", "u"):
+        for fname in ("lb", "ub"):
             arr = getattr(lv, fname)
             if arr.size and np.isnan(arr).any():
                 return f"level {i} ({lv.name}).{fname}{_task_of(lv, fname, arr)}"
-        if lv.l.size and ((lv.l == math.inf).any() or (lv.u == -math.inf).any()):
-            return f"level {i} ({lv.name}).l/u (infinite bound of the wrong sign)"
+        if lv.lb.size and ((lv.lb == math.inf).any() or (lv.ub == -math.inf).any()):
+            return f"level {i} ({lv.name}).lb/ub (infinite bound of the wrong sign)"
     return None
 
 
 def _task_of(lv: Level, fname: str, arr: FloatArray) -> str:
-    bad = np.isnan(arr) if fname in ("l", "u") else ~np.isfinite(arr)
+    bad = np.isnan(arr) if fname in ("lb", "ub") else ~np.isfinite(arr)
     rows = np.flatnonzero(bad.any(axis=1) if arr.ndim == 2 else bad)
     if rows.size == 0:
         return ""
     row = int(rows[0])
-    spans = lv.in_rows if fname in ("C", "l", "u") else lv.eq_rows
+    spans = lv.in_rows if fname in ("C", "lb", "ub") else lv.eq_rows
     for name, (a, b) in zip(lv.task_names, spans, strict=False):
         if a <= row < b:
             return f" (task {name!r}, row {row - a})"
@@ -370,6 +371,8 @@ class HqpSolver:
         regularisation: Relative Tikhonov term added to each reduced Hessian (keeps the QP
             strictly convex; the level's achieved value changes by O(regularisation)).
         ls_first: Try the least-squares optimum before calling the QP backend.
+        qp_margin: Relaxation of every QP bound [N, N·m] (well inside feas_tol), against false
+            infeasibility when the previous levels left constraints exactly active.
     """
 
     def __init__(
@@ -381,6 +384,7 @@ class HqpSolver:
         feas_tol: float = 1e-6,
         regularisation: float = 1e-10,
         ls_first: bool = True,
+        qp_margin: float = 1e-8,
     ) -> None:
         if isinstance(backend, str):
             if backend == "proxsuite":
@@ -396,6 +400,7 @@ class HqpSolver:
         self.feas_tol = float(feas_tol)
         self.regularisation = float(regularisation)
         self.ls_first = bool(ls_first)
+        self.qp_margin = float(qp_margin)
         self._x_prev: dict[int, FloatArray] = {}
 
     # ----------------------------------------------------------------------------------------
@@ -454,7 +459,7 @@ class HqpSolver:
             x0, Z, rank0 = np.zeros(n), np.eye(n), 0
         # Hard inequalities, kept in reduced form: lo ≤ CZ z + cx ≤ up.
         C_hard = L0.C
-        lo, up = L0.l, L0.u
+        lo, up = L0.lb, L0.ub
         CZ = C_hard @ Z
         cx = C_hard @ x0
         established = bool(L0.n_in == 0)
@@ -501,8 +506,8 @@ class HqpSolver:
             if has_in:
                 CkZ = L.C @ Z
                 ck = L.C @ x0
-                lk = L.l - ck
-                uk = L.u - ck
+                lk = L.lb - ck
+                uk = L.ub - ck
             lo_r = lo - cx
             up_r = up - cx
             ok = False
@@ -528,8 +533,8 @@ class HqpSolver:
                 vk = CkZ @ z
                 s = np.maximum(0.0, np.maximum(vk - uk, lk - vk))
                 C_hard = np.concatenate([C_hard, L.C])
-                lo = np.concatenate([lo, L.l - s])
-                up = np.concatenate([up, L.u + s])
+                lo = np.concatenate([lo, L.lb - s])
+                up = np.concatenate([up, L.ub + s])
                 CZ = np.concatenate([CZ, CkZ])
                 cx = np.concatenate([cx, ck + vk])
             if k < n_levels - 1 and rank > 0:
@@ -558,7 +563,7 @@ class HqpSolver:
             resid = float(np.linalg.norm(L.w * (L.A @ x - L.b))) if L.n_eq else 0.0
             if L.n_in:
                 vk = L.C @ x
-                violation = float(max(0.0, np.max(np.maximum(L.l - vk, vk - L.u))))
+                violation = float(max(0.0, np.max(np.maximum(L.lb - vk, vk - L.ub))))
             else:
                 violation = 0.0
             reports.append(LevelReport(L.name, statuses[k], n_free[k], ranks[k], resid,
@@ -614,6 +619,19 @@ class HqpSolver:
             z_guess = np.zeros(nz)
             z_guess[:r] = Z.T @ (x_prev - x0)
         key = (k, nz, C.shape[0])
+        # The point reached by the higher levels (z = 0) is feasible, but only up to their solve
+        # tolerance, with constraints exactly active: relax the hard rows so that z = 0 is
+        # strictly feasible by qp_margin (else proxsuite reports false infeasibility).
+        margin = self.qp_margin
+        nh = CZ.shape[0]
+        lq = lq.copy()
+        uq = uq.copy()
+        if established:
+            np.minimum(lq[:nh], -margin, out=lq[:nh])
+            np.maximum(uq[:nh], margin, out=uq[:nh])
+        else:
+            lq[:nh] -= margin
+            uq[:nh] += margin
         result = self.backend.solve(key, H, g, C, lq, uq, z_guess)
         if not result.ok:
             self._x_prev.pop(k, None)

@@ -9,7 +9,7 @@ Decision vector (one per tick): ``x = (q̈, λ)`` with
 
 A :class:`Task` is an equality ``A x = b`` (one row per task dimension, a weight per row within
 its level: the level minimises ``Σ (w_i (A x − b)_i)²``) plus optional inequalities
-``l ≤ C x ≤ u`` (one-sided rows use ±inf). Motion tasks also carry their :class:`MotionTerms`
+``lb ≤ C x ≤ ub`` (one-sided rows use ±inf). Motion tasks also carry their :class:`MotionTerms`
 (error, Jacobian, J̇q̇, gains) for telemetry and tests.
 
 Every builder reads a pinocchio ``data`` on which :func:`compute_terms` ran for the current
@@ -97,7 +97,7 @@ class MotionTerms:
 
 @dataclass(frozen=True)
 class Task:
-    """A task in x = (q̈, λ): equality rows ``A x = b`` and inequality rows ``l ≤ C x ≤ u``.
+    """A task in x = (q̈, λ): equality rows ``A x = b`` and inequality rows ``lb ≤ C x ≤ ub``.
 
     Attributes:
         name: Unique name within a problem.
@@ -105,8 +105,8 @@ class Task:
         b: (m,) equality target.
         weight: (m,) positive row weights within the level (cost ``Σ (w_i (A x − b)_i)²``).
         C: (p, n) inequality matrix (p may be 0).
-        l: (p,) lower bounds (−inf allowed).
-        u: (p,) upper bounds (+inf allowed).
+        lb: (p,) lower bounds (−inf allowed).
+        ub: (p,) upper bounds (+inf allowed).
         motion: Error, Jacobian, J̇q̇ and gains of a motion task, else None.
     """
 
@@ -115,8 +115,8 @@ class Task:
     b: FloatArray
     weight: FloatArray
     C: FloatArray
-    l: FloatArray
-    u: FloatArray
+    lb: FloatArray
+    ub: FloatArray
     motion: MotionTerms | None = None
 
     def __post_init__(self) -> None:
@@ -127,9 +127,9 @@ class Task:
                 f"weight {self.weight.shape} (expected b and weight of shape ({m},))"
             )
         p, nc = self.C.shape
-        if nc != n or self.l.shape != (p,) or self.u.shape != (p,):
+        if nc != n or self.lb.shape != (p,) or self.ub.shape != (p,):
             raise ValueError(
-                f"task {self.name!r}: C is {self.C.shape}, l {self.l.shape}, u {self.u.shape} "
+                f"task {self.name!r}: C is {self.C.shape}, lb {self.lb.shape}, ub {self.ub.shape} "
                 f"(expected C with {n} columns and bounds of shape ({p},))"
             )
 
@@ -158,10 +158,10 @@ class Task:
         return cls(name, A, b, w, np.zeros((0, n)), _EMPTY_ROWS, _EMPTY_ROWS, motion)
 
     @classmethod
-    def inequality(cls, name: str, C: FloatArray, l: FloatArray, u: FloatArray) -> Task:
-        """Build an inequality-only task ``l ≤ C x ≤ u``."""
+    def inequality(cls, name: str, C: FloatArray, lb: FloatArray, ub: FloatArray) -> Task:
+        """Build an inequality-only task ``lb ≤ C x ≤ ub``."""
         n = C.shape[1]
-        return cls(name, np.zeros((0, n)), _EMPTY_ROWS, _EMPTY_ROWS, C, l, u, None)
+        return cls(name, np.zeros((0, n)), _EMPTY_ROWS, _EMPTY_ROWS, C, lb, ub, None)
 
 
 @dataclass(frozen=True)
@@ -321,10 +321,17 @@ def base_angular_acceleration_task(
     in the world frame [rad/s].
 
     Args:
+        model: pinocchio model.
+        data: Its data after :func:`compute_terms`.
+        layout: Layout of x.
+        base_frame_id: Frame of the torso.
         R_world_base_des: Desired base orientation (3 × 3), base-to-world.
-        kp: Orientation gain(s) [1/s²]; kd: angular-velocity gain(s) [1/s].
+        kp: Orientation gain(s) [1/s²].
+        kd: Angular-velocity gain(s) [1/s].
         omega_world_ref: Reference angular velocity, world [rad/s] (default 0).
         omegadot_world_ref: Feed-forward angular acceleration, world [rad/s²] (default 0).
+        weight: Row weight(s) within the level.
+        name: Task name.
     """
     J6, drift6 = frame_jacobian_and_drift(model, data, base_frame_id)
     J = J6[3:]
@@ -361,8 +368,17 @@ def frame_position_task(
     feet (level 4).
 
     Args:
-        p_world_ref: Reference position, world [m]; v_world_ref [m/s], a_world_ref [m/s²]
-            (default 0). kp [1/s²], kd [1/s]: scalars or per-axis.
+        model: pinocchio model.
+        data: Its data after :func:`compute_terms`.
+        layout: Layout of x.
+        frame_id: The tracked frame (its origin).
+        p_world_ref: Reference position, world [m].
+        kp: Position gain(s) [1/s²], scalar or per axis.
+        kd: Velocity gain(s) [1/s], scalar or per axis.
+        v_world_ref: Reference velocity, world [m/s] (default 0).
+        a_world_ref: Feed-forward acceleration, world [m/s²] (default 0).
+        weight: Row weight(s) within the level.
+        name: Task name.
     """
     J6, drift6 = frame_jacobian_and_drift(model, data, frame_id)
     J = J6[:3]
@@ -433,7 +449,7 @@ def contact_acceleration_task(
 def floating_base_eom_task(
     terms: DynamicsTerms, J_c: FloatArray, layout: VariableLayout, name: str = "eom_floating"
 ) -> Task:
-    """The 6 unactuated rows of the equations of motion (Herzog et al. 2016).
+    """Build the 6 unactuated rows of the equations of motion (Herzog et al. 2016).
 
     ``M_u q̈ + h_u = J_cuᵀ λ``, i.e. ``[M_u, −J_cuᵀ] x = −h_u`` [N, N·m], where the subscript u
     selects the 6 floating-base rows (base frame).
@@ -524,7 +540,7 @@ def contact_force_regularisation_task(
 
 
 def even_normal_force_reference(contacts: Sequence[Contact], weight_N: float) -> FloatArray:
-    """Reference forces sharing a weight evenly along each contact normal (3k,) [N].
+    """Share a weight evenly along the contact normals: reference forces (3k,) world [N].
 
     Contacts with a normal-force cap (``fz_max_N``) below the even share get the cap, and the
     rest is shared by the others, so a contact that is being unloaded is not asked to push.

@@ -42,7 +42,7 @@ def run_with_faults(desc: Any, faults: dict[str, Any], seconds: float = 1.5,
         drv.send(JointCommand.damping(desc.n_joints))
         drv.enable(timeout_s=2.0)
         for k in range(int(seconds * RATE_HZ)):
-            state, imu = drv.receive(timeout_s=0.01)
+            state, _imu = drv.receive(timeout_s=0.01)
             cmd = ctrl.command(state)
             if ref_offset and k > 0.3 * RATE_HZ:
                 for j, off in ref_offset.items():
@@ -105,7 +105,7 @@ def test_bus_off_is_detected_and_recovers(anymal) -> None:
 
 @pytest.mark.slow
 def test_actuator_fault_reported_with_emcy(anymal) -> None:
-    drv, bank, _ = run_with_faults(
+    drv, _bank, _ = run_with_faults(
         anymal, {"actuator": [{"joint": "LF_KFE", "t_s": 0.5, "kind": "internal"}]})
     j = anymal.joint_index("LF_KFE")
     assert drv.state.status[j] & StatusBits.FAULT
@@ -117,7 +117,7 @@ def test_actuator_fault_reported_with_emcy(anymal) -> None:
 
 @pytest.mark.slow
 def test_stuck_encoder_latches_encoder_fault(anymal) -> None:
-    drv, bank, _ = run_with_faults(
+    drv, _bank, _ = run_with_faults(
         anymal, {"stuck_encoder": [{"joint": "RH_HFE", "t0_s": 0.2}]},
         options=ActuatorBankOptions(encoder_plausibility_rad=0.005),
         ref_offset={"RH_HFE": 0.05})
@@ -128,7 +128,7 @@ def test_stuck_encoder_latches_encoder_fault(anymal) -> None:
 
 @pytest.mark.slow
 def test_imu_loss_is_detected(anymal) -> None:
-    drv, bank, trace = run_with_faults(anymal, {"imu_loss": {"t0_s": 0.5, "t1_s": 1.0}})
+    drv, _bank, trace = run_with_faults(anymal, {"imu_loss": {"t0_s": 0.5, "t1_s": 1.0}})
     lost_ticks = drv.counters.imu_lost
     assert 0.4 * RATE_HZ <= lost_ticks <= 0.6 * RATE_HZ
     assert drv.counters.bus_silent_events["can4"] >= 1

@@ -33,7 +33,7 @@ def test_stand_10s_with_joint_pd_over_virtual_can(anymal) -> None:
         drv.send(JointCommand.damping(anymal.n_joints))
         drv.enable(timeout_s=2.0)
         heights = []
-        for k in range(int(10.0 * RATE_HZ)):
+        for _k in range(int(10.0 * RATE_HZ)):
             state, imu = drv.receive(timeout_s=1.0)
             assert np.all(state.age_s < 0.5)
             heights.append(sim.bank.q_pin()[2])

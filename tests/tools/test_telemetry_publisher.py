@@ -80,7 +80,7 @@ def test_every_topic_arrives_with_decimation_and_sequence(zenoh_pair, anymal):
 
 
 def test_full_queue_drops_the_oldest_and_counts_them(zenoh_pair, anymal):
-    robot, client, _ = zenoh_pair
+    robot, _client, _ = zenoh_pair
     gen = SyntheticTelemetry(anymal)
     pub = TelemetryPublisher(robot, ROBOT, PublisherConfig(queue_length=64,
                                                            event_queue_length=1))

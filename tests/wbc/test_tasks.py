@@ -180,7 +180,7 @@ def test_eom_rows_and_torque_map_match_inverse_dynamics(model, anymal):
     np.testing.assert_allclose(T @ x + t0, generalized[6:], atol=1e-9)
     lim = torque_limits_task(T, t0, anymal.tau_max_Nm)
     tau = T @ x + t0
-    inside = (lim.C @ x >= lim.l - 1e-9) & (lim.C @ x <= lim.u + 1e-9)
+    inside = (lim.C @ x >= lim.lb - 1e-9) & (lim.C @ x <= lim.ub + 1e-9)
     np.testing.assert_array_equal(inside, np.abs(tau) <= anymal.tau_max_Nm)
     tmin = torque_minimisation_task(T, t0, weight=2.0)
     np.testing.assert_allclose(tmin.weight * (tmin.A @ x - tmin.b), 2.0 * tau, atol=1e-9)
@@ -223,7 +223,7 @@ def test_friction_task_and_force_reference(model, anymal):
     assert ref[2] == pytest.approx(5.0)
     x = np.concatenate([np.zeros(model.nv), ref])
     y = task.C @ x
-    assert np.all(y >= task.l - 1e-9) and np.all(y <= task.u + 1e-9)
+    assert np.all(y >= task.lb - 1e-9) and np.all(y <= task.ub + 1e-9)
     reg = contact_force_regularisation_task(lay, ref, weight=0.3)
     np.testing.assert_allclose(reg.A @ x - reg.b, 0.0)
     assert reg.weight.shape == (lay.n_forces,)

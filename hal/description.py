@@ -386,12 +386,12 @@ def parse_description(data: Mapping[str, Any], source: Path) -> RobotDescription
             raise r.fail(f"limits.{k}", "matches no joint (use a joint name or a suffix like HAA)")
     limits: list[JointLimits] = []
     for j in order:
-        key: str | None = (j if j in limits_tbl else
-                           next((k for k in limits_tbl if j.endswith("_" + k)), None))
-        if key is None:
+        lim_key: str | None = (j if j in limits_tbl else
+                               next((k for k in limits_tbl if j.endswith("_" + k)), None))
+        if lim_key is None:
             raise r.fail(f"limits.{j}", "no limits for this joint (add [limits.<joint or suffix>])")
-        where = f"limits.{key}"
-        lt = r.table(limits_tbl, key, _LIMIT_KEYS, _LIMIT_KEYS)
+        where = f"limits.{lim_key}"
+        lt = r.table(limits_tbl, lim_key, _LIMIT_KEYS, _LIMIT_KEYS)
         lim = JointLimits(
             tau_max_Nm=r.number(lt, "tau_max_Nm", where, "N·m", positive=True, hi=1000.0),
             dq_max_rad_s=r.number(lt, "dq_max_rad_s", where, "rad/s", positive=True, hi=100.0),

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import signal
 import socket
 import subprocess
@@ -110,7 +111,7 @@ def run(args: argparse.Namespace, stop: threading.Event) -> dict[str, Any]:
         web = subprocess.Popen([rerun_cli(), "--serve-web", "--bind", "127.0.0.1",
                                 "--port", str(args.grpc_port), "--web-viewer-port",
                                 str(args.web_port), "--hide-welcome-screen"],
-                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
         children.append(web)
         _wait_port("127.0.0.1", args.grpc_port, timeout_s=30.0)
         rec.connect_grpc(f"rerun+http://127.0.0.1:{args.grpc_port}/proxy",
@@ -124,11 +125,11 @@ def run(args: argparse.Namespace, stop: threading.Event) -> dict[str, Any]:
         rec.flush()
         rec.disconnect()
         for child in children:
-            child.terminate()
+            os.killpg(child.pid, signal.SIGTERM)
             try:
                 child.wait(timeout=10)
             except subprocess.TimeoutExpired:
-                child.kill()
+                os.killpg(child.pid, signal.SIGKILL)
                 child.wait(timeout=10)
     return summary
 

@@ -13,6 +13,7 @@ import base64
 import json
 import os
 import shutil
+import signal
 import socket
 import struct
 import subprocess
@@ -55,7 +56,7 @@ def screenshot(rrd: Path, out: Path, *, width: int = 1600, height: int = 900,
         server = subprocess.Popen(
             [rerun_cli(), "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port",
              str(web_port), "--port", str(grpc_port), "--hide-welcome-screen", str(rrd)],
-            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
         try:
             _wait_port("127.0.0.1", web_port, 30.0)
             time.sleep(1.0)
@@ -67,25 +68,25 @@ def screenshot(rrd: Path, out: Path, *, width: int = 1600, height: int = 900,
                 [chromium, *CHROMIUM_FLAGS, f"--user-data-dir={tmp}/chromium",
                  f"--window-size={width},{height}", f"--remote-debugging-port={cdp_port}",
                  "--remote-debugging-address=127.0.0.1", "--remote-allow-origins=*", url],
-                env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
             try:
                 _wait_port("127.0.0.1", cdp_port, 30.0)
                 time.sleep(render_wait_s)  # the wasm viewer compiles and renders in real time
                 png = _cdp_screenshot(cdp_port)
             finally:
-                browser.terminate()
+                os.killpg(browser.pid, signal.SIGTERM)
                 try:
                     browser.wait(timeout=10)
                 except subprocess.TimeoutExpired:
-                    browser.kill()
+                    os.killpg(browser.pid, signal.SIGKILL)
                     browser.wait(timeout=10)
             out.write_bytes(png)
         finally:
-            server.terminate()
+            os.killpg(server.pid, signal.SIGTERM)
             try:
                 server.wait(timeout=10)
             except subprocess.TimeoutExpired:
-                server.kill()
+                os.killpg(server.pid, signal.SIGKILL)
                 server.wait(timeout=10)
     if not out.exists():
         raise RuntimeError(f"chromium wrote no screenshot at {out}")

@@ -111,7 +111,8 @@ def run(args: argparse.Namespace, stop: threading.Event) -> dict[str, Any]:
         web = subprocess.Popen([rerun_cli(), "--serve-web", "--bind", "127.0.0.1",
                                 "--port", str(args.grpc_port), "--web-viewer-port",
                                 str(args.web_port), "--hide-welcome-screen"],
-                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                start_new_session=True)
         children.append(web)
         _wait_port("127.0.0.1", args.grpc_port, timeout_s=30.0)
         rec.connect_grpc(f"rerun+http://127.0.0.1:{args.grpc_port}/proxy",

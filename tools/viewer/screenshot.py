@@ -56,7 +56,8 @@ def screenshot(rrd: Path, out: Path, *, width: int = 1600, height: int = 900,
         server = subprocess.Popen(
             [rerun_cli(), "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port",
              str(web_port), "--port", str(grpc_port), "--hide-welcome-screen", str(rrd)],
-            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                start_new_session=True)
         try:
             _wait_port("127.0.0.1", web_port, 30.0)
             time.sleep(1.0)
@@ -68,7 +69,8 @@ def screenshot(rrd: Path, out: Path, *, width: int = 1600, height: int = 900,
                 [chromium, *CHROMIUM_FLAGS, f"--user-data-dir={tmp}/chromium",
                  f"--window-size={width},{height}", f"--remote-debugging-port={cdp_port}",
                  "--remote-debugging-address=127.0.0.1", "--remote-allow-origins=*", url],
-                env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+                env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                start_new_session=True)
             try:
                 _wait_port("127.0.0.1", cdp_port, 30.0)
                 time.sleep(render_wait_s)  # the wasm viewer compiles and renders in real time

@@ -326,6 +326,7 @@ def _plot_fig3(points: dict[str, DesignPoint], out_dir: Path) -> Path:
         ax.set_xlim(-lim, lim)
         ax.set_ylim(-lim, lim)
         ax.set_zlim(-lim, lim)
+        ax.set_box_aspect((1.0, 1.0, 1.0))
         ax.set_xlabel("F_x [N]")
         ax.set_ylabel("F_y [N]")
         ax.set_zlabel("F_z [N]")

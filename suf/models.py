@@ -9,6 +9,7 @@ radius along base −z, in the base frame), so every number exists once.
 from __future__ import annotations
 
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -51,3 +52,19 @@ def prong_contacts(description: str = "anymal_b") -> tuple[ContactPoint, ...]:
 def foot_contacts(feet: tuple[str, ...] = FEET) -> tuple[ContactPoint, ...]:
     """Foot frames as point contacts on level ground (the FOOT frames are at the sole)."""
     return tuple(ContactPoint(parent=f, name=f) for f in feet)
+
+
+def wbc_contacts(robot: Any, names: tuple[str, ...]) -> tuple[ContactPoint, ...]:
+    """Contacts in :mod:`wbc.model`'s convention: point contacts at the sphere centres.
+
+    Args:
+        robot: a ``wbc.model.RobotModel`` (from ``build_model(load_description(...))``).
+        names: feet (``"LF_FOOT"``) and prongs (``"FRONT_PRONG"``).
+
+    Use with ``ProblemBuilder(robot.model, wbc_contacts(robot, names), ee, mu,
+    robot.tau_max_Nm)``. The bench and design of this package still use the URDF ``FOOT``
+    frames and the prong contact points (sphere bottoms); see docs/suf.md.
+    """
+    fids = robot.contact_frame_ids(names)
+    return tuple(ContactPoint(parent=robot.model.frames[f].name, name=n)
+                 for f, n in zip(fids, names, strict=True))

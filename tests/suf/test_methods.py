@@ -202,3 +202,22 @@ def test_wall_contact_rotates_the_pyramid():
     b = ProblemBuilder(model, contacts, "ee", 0.7, tau_max=np.ones(0))
     res = ExactSolver().solve(b.build(q))
     assert res.suf_N == pytest.approx(box_suf(10.0, 0.7), rel=1e-6)
+
+
+def test_wbc_model_contacts_give_a_close_suf():
+    from hal.description import load_description
+    from suf.models import foot_contacts, wbc_contacts
+    from wbc.model import build_model
+
+    desc = load_description("anymal_b_kinova")
+    robot = build_model(desc)
+    q = desc.q_stand_pinocchio
+    b1 = ProblemBuilder(robot.model, wbc_contacts(robot, robot.contact_names[:4]),
+                        "j2s6s200_end_effector", 0.7, robot.tau_max_Nm)
+    b2 = ProblemBuilder(load_model("anymal-kinova.urdf"), foot_contacts(),
+                        "j2s6s200_end_effector", 0.7, desc.tau_max_Nm)
+    s1 = ExactSolver().solve(b1.build(q)).suf_N
+    s2 = ExactSolver().solve(b2.build(q)).suf_N
+    assert s1 > 0 and s2 > 0
+    # Sphere centres are 3 cm above the soles: the SUF moves a little, not much.
+    assert s1 == pytest.approx(s2, rel=0.1)

@@ -14,8 +14,9 @@ Interfaces:
     In-process (threads): channel ``<prefix><bus name>``; give each test its own prefix.
 ``udp_multicast``
     Across processes, **only inside a private network namespace** (its multicast would leave the
-    machine from the root namespace, so :func:`open_buses` refuses there). One IPv4 group per bus
-    (``239.74.163.<10+i>``), receive buffer raised with ``SO_RCVBUFFORCE`` (the default holds only
+    machine from the root namespace, so :func:`open_buses` refuses there). One IPv4 group and
+    one UDP port per bus (``239.74.163.<10+i>``, port ``udp_port + i``: Linux delivers every
+    group joined on a port to each socket bound to it), receive buffer raised with ``SO_RCVBUFFORCE`` (the default holds only
     256 datagrams). Every udp_multicast bus also receives its own frames: the driver and the bank
     ignore frames of the kind they send themselves.
 """
@@ -54,7 +55,7 @@ class TransportConfig:
         interface: ``socketcan``, ``virtual`` or ``udp_multicast``.
         channel_prefix: Prepended to each bus name (virtual: make channels unique per run;
             socketcan: ``"v"`` maps can0 -> vcan0).
-        udp_port: UDP port of the multicast groups.
+        udp_port: UDP port of the first bus's multicast group (bus ``i`` uses ``udp_port + i``).
         fd: Open the buses as CAN FD.
         rcvbuf_bytes: Receive buffer for udp_multicast sockets [bytes].
     """
@@ -78,11 +79,21 @@ def channel_for(cfg: TransportConfig, bus_name: str, index: int) -> str:
 
 
 def in_private_network_namespace() -> bool:
-    """Tell whether this process runs outside the root network namespace (vs pid 1)."""
+    """Tell whether multicast from this process cannot leave the machine.
+
+    True when every IPv4 and IPv6 route of this process's network namespace goes through
+    the loopback device (the namespaces of :mod:`hal.netns`); the root namespace has routes
+    through real interfaces. (``/proc/1/ns/net`` is not readable in every sandbox, so the
+    namespace identity is not compared.)
+    """
     try:
-        return os.stat("/proc/self/ns/net").st_ino != os.stat("/proc/1/ns/net").st_ino
+        v4 = Path("/proc/self/net/route").read_text().splitlines()[1:]
+        v6 = Path("/proc/self/net/ipv6_route").read_text().splitlines()
     except OSError:
         return False
+    devices = {line.split()[0] for line in v4 if line.strip()}
+    devices |= {line.split()[-1] for line in v6 if line.strip()}
+    return devices <= {"lo"}
 
 
 def check_socketcan(desc: RobotDescription, prefix: str = "") -> list[str]:
@@ -126,21 +137,21 @@ def open_buses(desc: RobotDescription, cfg: TransportConfig) -> dict[str, can.Bu
     buses: dict[str, can.BusABC] = {}
     try:
         for i, b in enumerate(desc.can.buses):
-            buses[b.name] = _open_one(cfg, channel_for(cfg, b.name, i))
+            buses[b.name] = _open_one(cfg, channel_for(cfg, b.name, i), cfg.udp_port + i)
     except Exception:
         close_buses(buses)
         raise
     return buses
 
 
-def _open_one(cfg: TransportConfig, channel: str) -> can.BusABC:
+def _open_one(cfg: TransportConfig, channel: str, udp_port: int) -> can.BusABC:
     try:
         if cfg.interface == "virtual":
             proto = can.CanProtocol.CAN_FD if cfg.fd else can.CanProtocol.CAN_20
             return can.Bus(interface="virtual", channel=channel, ignore_config=True,
                            receive_own_messages=False, protocol=proto)
         if cfg.interface == "udp_multicast":
-            bus = can.Bus(interface="udp_multicast", channel=channel, port=cfg.udp_port,
+            bus = can.Bus(interface="udp_multicast", channel=channel, port=udp_port,
                           hop_limit=1, fd=cfg.fd, ignore_config=True)
             _raise_rcvbuf(bus, cfg.rcvbuf_bytes)
             return bus

@@ -225,6 +225,16 @@ class RobotModel:
         """
         return np.array(self.desc.q_stand_pinocchio, dtype=float)
 
+    def standing_height_m(self) -> float:
+        """Base height [m] at which the standing joint angles put the foot spheres on the floor.
+
+        The SRDF "standing" height has the ``FOOT`` frames at z = 0 and the spheres 8.8 mm in
+        the floor; this is that height plus the sink (about 0.488 m for ANYmal B).
+        """
+        lowest = min(float(p[2]) - self.foot_spheres[f].radius_m
+                     for f, p in self.standing_foot_positions_m().items())
+        return float(self.desc.stand_base_height_m - lowest)
+
     def standing_foot_positions_m(self) -> dict[str, FloatArray]:
         """Foot contact frame (sphere centre) positions in world at :meth:`q_stand` [m]."""
         data = self.new_data()

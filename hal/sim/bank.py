@@ -115,6 +115,7 @@ class BankConfig:
         imu_noise: IMU error model.
         actuator_options: Drive options (watchdog damping...).
         heartbeat_period_s: Period of unsolicited heartbeats [s].
+        settle_s: The summary's base-height range counts from this sim time on [s].
         faults: Fault injection (frame drops/delays/corruption, bus-off, device faults).
         seed: Seed of every random generator of the bank.
     """
@@ -130,6 +131,7 @@ class BankConfig:
     imu_noise: ImuNoiseConfig = field(default_factory=ImuNoiseConfig)
     actuator_options: ActuatorBankOptions = field(default_factory=ActuatorBankOptions)
     heartbeat_period_s: float = 0.1
+    settle_s: float = 1.0
     faults: FaultConfig | None = None
     seed: int = 0
 
@@ -236,12 +238,15 @@ class SimBank:
         cfg = self.config
         mujoco.mj_resetData(self.model, self.data)
         q = self.desc.q_stand_pinocchio.copy()
-        q[2] = (cfg.initial_base_height_m if cfg.initial_base_height_m is not None
-                else self.desc.stand_base_height_m + 0.005)
         if cfg.initial_q_joints_rad is not None:
             if len(cfg.initial_q_joints_rad) != self.n:
                 raise ValueError(f"initial_q_joints_rad: expected {self.n} values")
             q[7:] = cfg.initial_q_joints_rad
+        self.set_state(q, np.zeros(6 + self.n))
+        if cfg.initial_base_height_m is not None:
+            q[2] = cfg.initial_base_height_m
+        else:  # the lowest foot sphere 2 mm above the floor
+            q[2] += 0.002 - self._lowest_foot_m()
         self.set_state(q, np.zeros(6 + self.n))
         self.t_s = 0.0
         self.data.time = 0.0
@@ -253,6 +258,12 @@ class SimBank:
         self.data.qpos[self.index.qpos_slice] = conv.q_pin_to_mj(q)
         self.data.qvel[self.index.qvel_slice] = conv.v_pin_to_mj(q, v_pin)
         mujoco.mj_forward(self.model, self.data)
+
+    def _lowest_foot_m(self) -> float:
+        """Height of the lowest point of the foot spheres above the floor [m]."""
+        m, d = self.model, self.data
+        return min(float(d.geom_xpos[g][2] - m.geom_size[g][0])
+                   for g in self.index.foot_geom_ids.values())
 
     def q_pin(self) -> FloatArray:
         """Ground-truth configuration, pinocchio convention."""
@@ -416,9 +427,10 @@ class SimBank:
             self.t_s += dt
         self.counters.periods += 1
         self._fresh[:] = False
-        z = float(d.qpos[ix.qpos_slice.start + 2])
-        self.min_base_height_m = min(self.min_base_height_m, z)
-        self.max_base_height_m = max(self.max_base_height_m, z)
+        if self.t_s >= self.config.settle_s:
+            z = float(d.qpos[ix.qpos_slice.start + 2])
+            self.min_base_height_m = min(self.min_base_height_m, z)
+            self.max_base_height_m = max(self.max_base_height_m, z)
         applied = np.abs(act.tau_applied)
         np.maximum(self.max_abs_tau_Nm, applied, out=self.max_abs_tau_Nm)
         self.max_abs_tau_ratio = max(self.max_abs_tau_ratio,

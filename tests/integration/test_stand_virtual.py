@@ -22,7 +22,7 @@ RATE_HZ = 400.0
 @pytest.mark.slow
 def test_stand_10s_with_joint_pd_over_virtual_can(anymal) -> None:
     rm = build_model(anymal)
-    q_ref = rm.stand_at_height(anymal.stand_base_height_m)
+    q_ref = rm.stand_at_height(rm.standing_height_m())
     ctrl = JointPdStand(rm, q_ref, list(rm.foot_contact_frame_ids))
     cfg = BankConfig(mode="lockstep", control_rate_hz=RATE_HZ,
                      initial_base_height_m=float(q_ref[2]) + 0.002,

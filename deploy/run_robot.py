@@ -1,0 +1,342 @@
+"""Entry point of the robot process (``deploy/run_robot``): on the robot, or against the sim.
+
+It picks the CAN interface once, opens the buses, builds the driver, the controller and the
+loop, owns every thread and child process, and exits with a distinct code:
+
+    0  done (duration reached, or SIGINT/SIGTERM: actuators left in damping)
+    1  runtime fault (the safe path ran; see the summary's exit_reason)
+    2  bad arguments or configuration
+    3  hardware not available (SocketCAN interfaces missing or down, bus cannot open)
+    4  the simulator did not come up
+
+``--sim`` runs the simulated actuator bank: in this process on in-process virtual CAN
+(``--interface virtual``, the default), or as its own process over ``udp_multicast`` inside a
+private network namespace that this program creates and deletes (``--interface udp_multicast``,
+needs root). Without ``--sim`` the robot's SocketCAN buses are used.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import uuid
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parent.parent
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+import can  # noqa: E402
+
+from hal.description import RobotDescription, load_description  # noqa: E402
+from hal.driver import ActuatorDriver  # noqa: E402
+from hal.errors import BusError, DescriptionError, HalError, HalTimeoutError  # noqa: E402
+from hal.transport import TransportConfig, close_buses, open_buses  # noqa: E402
+from hal.types import ImuSample, JointCommand, JointState  # noqa: E402
+from wbc.loop import ControlLoop, StageTimer, setup_realtime  # noqa: E402
+
+log = logging.getLogger("run_robot")
+
+EXIT_OK, EXIT_FAULT, EXIT_CONFIG, EXIT_HARDWARE, EXIT_SIM = 0, 1, 2, 3, 4
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """Command-line arguments."""
+    p = argparse.ArgumentParser(prog="deploy/run_robot", description=__doc__.split("\n")[0])
+    p.add_argument("--sim", action="store_true", help="run against the simulated bank")
+    p.add_argument("--robot", default="anymal_b", help="description name or TOML path")
+    p.add_argument("--interface", choices=("virtual", "udp_multicast", "socketcan"),
+                   default=None, help="CAN interface (default: virtual with --sim, else "
+                   "socketcan)")
+    p.add_argument("--channel-prefix", default="", help="socketcan: 'v' for vcan0..")
+    p.add_argument("--sim-mode", choices=("lockstep", "realtime"), default="lockstep")
+    p.add_argument("--rate", type=float, default=400.0, help="control rate [Hz]")
+    p.add_argument("--duration", type=float, default=None, help="controller time [s]")
+    p.add_argument("--controller", choices=("pd", "wbc"), default="pd",
+                   help="pd: joint PD stand; wbc: the whole-body controller and its trial")
+    p.add_argument("--scenario", type=Path, default=None, help="sim scenario TOML")
+    p.add_argument("--summary", type=Path, default=None, help="write a JSON summary here")
+    p.add_argument("--record", type=Path, default=None, help="candump log of every frame")
+    p.add_argument("--realtime-setup", action="store_true",
+                   help="try SCHED_FIFO, CPU affinity and mlockall (reported)")
+    p.add_argument("--in-netns", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("-v", "--verbose", action="store_true")
+    args = p.parse_args(argv)
+    if args.interface is None:
+        args.interface = "virtual" if args.sim else "socketcan"
+    if args.interface == "virtual" and not args.sim:
+        p.error("--interface virtual needs --sim (nothing answers on an in-process bus)")
+    if args.duration is not None and args.duration <= 0:
+        p.error("--duration must be > 0 s")
+    return args
+
+
+class SimProcess:
+    """The sim bank as a child process (``python -m hal.sim``), stopped on :meth:`stop`."""
+
+    def __init__(self, args: argparse.Namespace, workdir: Path) -> None:
+        self.ready = workdir / f"sim-ready-{uuid.uuid4().hex[:6]}"
+        self.summary_path = workdir / "sim-summary.json"
+        cmd = [sys.executable, "-m", "hal.sim", "--robot", str(args.robot),
+               "--interface", args.interface, "--channel-prefix", args.channel_prefix,
+               "--mode", args.sim_mode, "--rate", str(args.rate),
+               "--ready-file", str(self.ready), "--summary", str(self.summary_path)]
+        if args.scenario is not None:
+            cmd += ["--scenario", str(args.scenario)]
+        self.proc = subprocess.Popen(cmd, cwd=REPO)
+
+    def wait_ready(self, timeout_s: float = 30.0) -> None:
+        """Wait for the bank's ready file [s]; raise if it exits or times out."""
+        deadline = time.monotonic() + timeout_s
+        while not self.ready.exists():
+            if self.proc.poll() is not None:
+                raise HalError(f"the sim bank exited with code {self.proc.returncode} before "
+                               "it was ready (see its log above)")
+            if time.monotonic() > deadline:
+                raise HalTimeoutError(f"the sim bank was not ready within {timeout_s:.0f} s")
+            time.sleep(0.02)
+
+    def stop(self, timeout_s: float = 10.0) -> dict[str, Any]:
+        """SIGTERM the bank, wait [s], and return its summary."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+        try:
+            return dict(json.loads(self.summary_path.read_text()))
+        except (OSError, ValueError):
+            return {}
+
+
+class SimThread:
+    """The sim bank in a thread of this process, on virtual buses."""
+
+    def __init__(self, desc: RobotDescription, args: argparse.Namespace,
+                 buses: dict[str, can.BusABC]) -> None:
+        from hal.sim.__main__ import bank_config_from, load_scenario
+        from hal.sim.bank import SimBank
+
+        scenario = load_scenario(args.scenario)
+        ns = argparse.Namespace(mode=args.sim_mode, rate=args.rate, physics_dt=0.0005,
+                                lockstep_timeout=0.5, seed=0)
+        initial = None
+        if args.controller == "pd":
+            from wbc.model import build_model
+
+            rm = build_model(desc)
+            q = rm.stand_at_height(rm.standing_height_m())
+            initial = (float(q[2]) + 0.002, tuple(float(x) for x in q[7:]))
+        self.bank = SimBank(desc, buses, bank_config_from(ns, scenario, initial, desc))
+        self.errors: list[BaseException] = []
+        self.thread = threading.Thread(target=self._run, name="sim-bank", daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        try:
+            self.bank.run()
+        except BaseException as exc:
+            self.errors.append(exc)
+            log.exception("sim bank thread failed")
+
+    def stop(self) -> dict[str, Any]:
+        """Stop the bank thread and return its summary."""
+        self.bank.stop_event.set()
+        self.thread.join(10)
+        return self.bank.summary()
+
+
+class PdTrial:
+    """The ``--controller pd`` job: stand with joint PD and gravity feed-forward."""
+
+    def __init__(self, desc: RobotDescription) -> None:
+        from wbc.joint_pd import JointPdStand
+        from wbc.model import build_model
+
+        rm = build_model(desc)
+        q_ref = rm.stand_at_height(rm.standing_height_m())
+        self.ctrl = JointPdStand(rm, q_ref, list(rm.foot_contact_frame_ids))
+        self.phases: list[dict[str, Any]] = [{"phase": "STAND", "t_s": 0.0}]
+        self.max_tau_ratio = 0.0
+        self.tau_max = desc.tau_max_Nm
+
+    def __call__(self, tick: int, t_s: float, state: JointState, imu: ImuSample,
+                 timer: StageTimer) -> JointCommand:
+        """Command of one tick."""
+        t0 = time.perf_counter()
+        cmd = self.ctrl.command(state)
+        timer.record("control", time.perf_counter() - t0)
+        self.max_tau_ratio = max(self.max_tau_ratio,
+                                 float((abs(state.tau) / self.tau_max).max()))
+        return cmd
+
+    def summary(self) -> dict[str, Any]:
+        """What the trial did."""
+        return {"phases": self.phases, "max_abs_tau_ratio": self.max_tau_ratio}
+
+
+def build_trial(desc: RobotDescription, args: argparse.Namespace) -> Any:
+    """The controller and trial for ``--controller``."""
+    if args.controller == "wbc":
+        from wbc.trial import WbcTrial
+
+        return WbcTrial(desc, rate_hz=args.rate)
+    return PdTrial(desc)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the robot process; returns the exit code."""
+    summary: dict[str, Any] = {"args": {k: str(v) for k, v in vars(args).items()},
+                               "exit_reason": "unknown"}
+    code = EXIT_OK
+    try:
+        desc = load_description(args.robot)
+    except DescriptionError as exc:
+        print(f"run_robot: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    log.info("robot %s from %s; %d joints; CAN %s", desc.name, desc.source, desc.n_joints,
+             args.interface)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, _f: (stop.set(), summary.__setitem__(
+            "exit_reason", f"signal {signal.Signals(signum).name}")))
+    workdir = Path(tempfile.mkdtemp(prefix="prong-run-"))
+    sim_proc: SimProcess | None = None
+    sim_thread: SimThread | None = None
+    buses: dict[str, can.BusABC] = {}
+    driver: ActuatorDriver | None = None
+    try:
+        cfg = TransportConfig(args.interface,  # type: ignore[arg-type]
+                              channel_prefix=(args.channel_prefix or
+                                              (f"run{os.getpid()}-" if args.interface ==
+                                               "virtual" else "")),
+                              fd=desc.can.fd)
+        try:
+            if args.sim and args.interface == "virtual":
+                sim_thread = SimThread(desc, args, open_buses(desc, cfg))
+            elif args.sim:
+                sim_proc = SimProcess(args, workdir)
+                sim_proc.wait_ready()
+            buses = open_buses(desc, cfg)
+        except BusError as exc:
+            print(f"run_robot: {exc}", file=sys.stderr)
+            summary["exit_reason"] = f"hardware: {exc}"
+            return EXIT_HARDWARE
+        except (HalError, ValueError) as exc:
+            print(f"run_robot: simulator: {exc}", file=sys.stderr)
+            summary["exit_reason"] = f"sim: {exc}"
+            return EXIT_SIM
+        logger = can.Logger(str(args.record)) if args.record else None
+        driver = ActuatorDriver(desc, buses, frame_logger=logger)
+        try:
+            trial = build_trial(desc, args)
+        except Exception as exc:  # a controller that cannot be built is a config problem
+            log.exception("cannot build the controller")
+            summary["exit_reason"] = f"config: {exc}"
+            return EXIT_CONFIG
+        if args.realtime_setup:
+            summary["realtime"] = setup_realtime()
+        pacing = "bus" if args.sim and args.sim_mode == "lockstep" else "realtime"
+        loop = ControlLoop(driver, trial, args.rate, pacing=pacing,  # type: ignore[arg-type]
+                           receive_timeout_s=2.0 if pacing == "bus" else 0.0)
+        try:
+            driver.receive(timeout_s=0.5)
+            driver.send(JointCommand.damping(desc.n_joints))
+            driver.enable(timeout_s=5.0)
+            log.info("actuators enabled; running %s", "until stopped" if args.duration is None
+                     else f"for {args.duration} s")
+            loop.run(args.duration, stop)
+            if summary["exit_reason"] == "unknown":
+                summary["exit_reason"] = ("duration reached" if args.duration is not None
+                                          else "stopped")
+        except HalError as exc:
+            log.error("runtime fault: %s", exc)
+            summary["exit_reason"] = f"fault: {exc}"
+            code = EXIT_FAULT
+        except Exception as exc:
+            log.exception("unexpected error in the control loop")
+            summary["exit_reason"] = f"fault: {type(exc).__name__}: {exc}"
+            code = EXIT_FAULT
+        finally:
+            driver.send_stop()
+        summary.update(_loop_summary(loop, driver, trial))
+    finally:
+        if driver is not None:
+            driver.close()
+        sim_summary: dict[str, Any] = {}
+        if sim_thread is not None:
+            sim_summary = sim_thread.stop()
+            close_buses(sim_thread.bank.buses)
+        if sim_proc is not None:
+            sim_summary = sim_proc.stop()
+        close_buses(buses)
+        if sim_summary:
+            summary["sim"] = sim_summary
+        if args.summary is not None:
+            args.summary.parent.mkdir(parents=True, exist_ok=True)
+            args.summary.write_text(json.dumps(summary, indent=2, default=str))
+        log.info("exit: %s", summary["exit_reason"])
+    return code
+
+
+def _loop_summary(loop: ControlLoop, driver: ActuatorDriver, trial: Any) -> dict[str, Any]:
+    stats = loop.timer.stats()
+    out: dict[str, Any] = {
+        "ticks": loop.stats.ticks,
+        "controller_time_s": loop.t_s,
+        "rate_hz": loop.rate_hz,
+        "pacing": loop.pacing,
+        "tick_time_ms": stats["tick"],
+        "stage_time_ms": stats,
+        "loop": loop.stats.as_dict(),
+        "can": driver.counters.as_dict(),
+        "bus_load": driver.bus_load(),
+        "faulted_joints": driver.faulted_joints(),
+    }
+    if hasattr(trial, "summary"):
+        out.update(trial.summary())
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Parse arguments, re-enter a private network namespace if needed, and run."""
+    args = parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    if args.sim and args.interface == "udp_multicast" and not args.in_netns:
+        return _rerun_in_netns(argv if argv is not None else sys.argv[1:])
+    return run(args)
+
+
+def _rerun_in_netns(argv: list[str]) -> int:
+    from hal.netns import NetNamespace, netns_unavailable_reason
+
+    reason = netns_unavailable_reason()
+    if reason:
+        print(f"run_robot: udp_multicast runs only inside a private network namespace and "
+              f"{reason}; use --interface virtual", file=sys.stderr)
+        return EXIT_HARDWARE
+    with NetNamespace() as ns:
+        log.info("running inside network namespace %s", ns.name)
+        proc = subprocess.Popen(ns.command([sys.executable, str(Path(__file__)), *argv,
+                                            "--in-netns"]))
+        forward: Callable[[int, Any], None] = lambda s, _f: proc.send_signal(s)  # noqa: E731
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, forward)
+        return proc.wait()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,231 @@
+"""The fixed-rate control loop: absolute-deadline schedule, per-stage timing, overrun counting.
+
+One tick: ``receive (drain the bus) -> step (estimate, supervise, control) -> send -> publish``.
+The loop never waits on anything but the bus drain and its own deadline. Two pacings:
+
+``realtime``
+    Ticks are scheduled at ``t0 + k·period`` on the monotonic clock; the loop sleeps until the
+    next deadline (coarse sleep, then a short spin). A tick that ends after its deadline is an
+    overrun; if the loop falls a whole period behind, the missed ticks are skipped (counted)
+    rather than run back to back.
+``bus``
+    The bus paces the loop (the sim bank's lockstep mode): the receive waits until every
+    actuator answered the last command. No sleeping; deadlines are not meaningful.
+
+Timing per tick and stage is kept in preallocated ring buffers (no allocation per tick) and
+summarised as median / p99 / max.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Literal, Protocol
+
+import numpy as np
+
+from hal.types import ImuSample, JointCommand, JointState
+
+Pacing = Literal["realtime", "bus"]
+
+
+class Bus(Protocol):
+    """What the loop needs of the HAL driver."""
+
+    def receive(self, timeout_s: float = 0.0) -> tuple[JointState, ImuSample]: ...
+
+    def send(self, cmd: JointCommand) -> None: ...
+
+
+class TickHandler(Protocol):
+    """Compute this tick's command; may record extra stage times in ``timer``."""
+
+    def __call__(self, tick: int, t_s: float, state: JointState, imu: ImuSample,
+                 timer: StageTimer) -> JointCommand: ...
+
+
+STAGES = ("receive", "estimate", "supervise", "control", "send", "publish", "tick")
+
+
+class StageTimer:
+    """Ring buffers of per-stage durations [s] (preallocated; ``capacity`` ticks)."""
+
+    def __init__(self, capacity: int = 1 << 16, stages: tuple[str, ...] = STAGES) -> None:
+        self.capacity = capacity
+        self.stages = stages
+        self._buf = {s: np.zeros(capacity) for s in stages}
+        self._n = 0
+        self._current = dict.fromkeys(stages, 0.0)
+
+    def record(self, stage: str, seconds: float) -> None:
+        """Set this tick's duration of ``stage`` [s] (accumulates within a tick)."""
+        self._current[stage] = self._current.get(stage, 0.0) + seconds
+
+    def end_tick(self) -> None:
+        """Commit the current tick's durations."""
+        i = self._n % self.capacity
+        for s in self.stages:
+            self._buf[s][i] = self._current[s]
+            self._current[s] = 0.0
+        self._n += 1
+
+    def last(self, stage: str) -> float:
+        """The last committed duration of ``stage`` [s]."""
+        return float(self._buf[stage][(self._n - 1) % self.capacity]) if self._n else 0.0
+
+    def stats(self) -> dict[str, dict[str, float]]:
+        """Median, p99 and max per stage [ms] over the buffered ticks."""
+        n = min(self._n, self.capacity)
+        out: dict[str, dict[str, float]] = {}
+        for s in self.stages:
+            if n == 0:
+                out[s] = {"median_ms": 0.0, "p99_ms": 0.0, "max_ms": 0.0}
+                continue
+            a = self._buf[s][:n] * 1e3
+            out[s] = {"median_ms": float(np.median(a)), "p99_ms": float(np.percentile(a, 99)),
+                      "max_ms": float(a.max())}
+        return out
+
+
+@dataclass
+class LoopStats:
+    """Health of the loop (cumulative)."""
+
+    ticks: int = 0
+    overruns: int = 0
+    """Ticks that ended after their deadline."""
+    skipped: int = 0
+    """Whole periods skipped after falling behind."""
+    min_slack_s: float = math.inf
+    """Smallest time left before a deadline at the end of a tick [s]."""
+    realtime: dict[str, object] = field(default_factory=dict)
+    """What the real-time setup obtained (SCHED_FIFO, affinity, mlockall)."""
+
+    def as_dict(self) -> dict[str, object]:
+        """JSON-able copy."""
+        return {"ticks": self.ticks, "overruns": self.overruns, "skipped": self.skipped,
+                "deadline_miss_fraction": self.overruns / max(self.ticks, 1),
+                "min_slack_ms": (None if math.isinf(self.min_slack_s)
+                                 else 1e3 * self.min_slack_s),
+                "realtime": self.realtime}
+
+
+def setup_realtime(priority: int = 80, cpu: int | None = None) -> dict[str, object]:
+    """Try SCHED_FIFO, CPU affinity and mlockall; report what worked (never raises)."""
+    report: dict[str, object] = {}
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        report["sched_fifo"] = priority
+    except (OSError, AttributeError) as exc:
+        report["sched_fifo"] = f"not permitted: {exc}"
+    if cpu is not None:
+        try:
+            os.sched_setaffinity(0, {cpu})
+            report["affinity"] = [cpu]
+        except (OSError, AttributeError) as exc:
+            report["affinity"] = f"failed: {exc}"
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        mcl_current, mcl_future = 1, 2
+        if libc.mlockall(mcl_current | mcl_future) == 0:
+            report["mlockall"] = True
+        else:
+            report["mlockall"] = f"failed: errno {ctypes.get_errno()}"
+    except OSError as exc:
+        report["mlockall"] = f"unavailable: {exc}"
+    return report
+
+
+class ControlLoop:
+    """Run ``handler`` at a fixed rate over ``bus``.
+
+    Args:
+        bus: The HAL driver (receive / send).
+        handler: Computes the command of a tick.
+        rate_hz: Control rate [Hz]; the period must be a whole number of microseconds.
+        pacing: ``realtime`` (deadline schedule) or ``bus`` (lockstep sim).
+        receive_timeout_s: How long a receive may wait for the actuators' answers [s]
+            (``bus`` pacing: long, e.g. 1 s; ``realtime``: 0, the answers of the last command
+            arrived during the previous period).
+        clock: Monotonic clock [s].
+        after_tick: Optional callback after each send (telemetry enqueue; must not block).
+    """
+
+    def __init__(self, bus: Bus, handler: TickHandler, rate_hz: float = 400.0, *,
+                 pacing: Pacing = "realtime", receive_timeout_s: float | None = None,
+                 clock: Callable[[], float] = time.monotonic,
+                 after_tick: Callable[[int, float, StageTimer], None] | None = None) -> None:
+        period_us = 1e6 / rate_hz
+        if abs(period_us - round(period_us)) > 1e-6 or rate_hz <= 0:
+            raise ValueError(f"rate {rate_hz} Hz: the period must be a whole number of µs")
+        self.bus = bus
+        self.handler = handler
+        self.rate_hz = rate_hz
+        self.period_s = round(period_us) * 1e-6
+        self.pacing = pacing
+        self.receive_timeout_s = (receive_timeout_s if receive_timeout_s is not None
+                                  else (1.0 if pacing == "bus" else 0.0))
+        self.clock = clock
+        self.after_tick = after_tick
+        self.timer = StageTimer()
+        self.stats = LoopStats()
+        self.tick = 0
+
+    @property
+    def t_s(self) -> float:
+        """Controller time of the current tick [s] (tick · period)."""
+        return self.tick * self.period_s
+
+    def run(self, duration_s: float | None = None, stop: threading.Event | None = None) -> None:
+        """Run until ``duration_s`` of controller time or until ``stop`` is set."""
+        stop = stop or threading.Event()
+        n_ticks = None if duration_s is None else round(duration_s / self.period_s)
+        t0 = self.clock()
+        next_deadline = t0 + self.period_s
+        timer, stats, clock = self.timer, self.stats, self.clock
+        while not stop.is_set() and (n_ticks is None or self.tick < n_ticks):
+            start = clock()
+            state, imu = self.bus.receive(self.receive_timeout_s)
+            t1 = clock()
+            timer.record("receive", t1 - start)
+            cmd = self.handler(self.tick, self.t_s, state, imu, timer)
+            t2 = clock()
+            self.bus.send(cmd)
+            t3 = clock()
+            timer.record("send", t3 - t2)
+            if self.after_tick is not None:
+                self.after_tick(self.tick, self.t_s, timer)
+            end = clock()
+            timer.record("publish", end - t3)
+            timer.record("tick", end - start)
+            timer.end_tick()
+            self.tick += 1
+            stats.ticks += 1
+            if self.pacing == "realtime":
+                slack = next_deadline - end
+                stats.min_slack_s = min(stats.min_slack_s, slack)
+                if slack < 0.0:
+                    stats.overruns += 1
+                    behind = int(-slack // self.period_s)
+                    if behind:
+                        stats.skipped += behind
+                        next_deadline += behind * self.period_s
+                else:
+                    sleep_until(next_deadline, clock)
+                next_deadline += self.period_s
+
+
+def sleep_until(deadline: float, clock: Callable[[], float] = time.monotonic) -> None:
+    """Sleep until ``deadline`` on ``clock``: coarse sleep, then a short spin (< 200 µs)."""
+    while True:
+        rem = deadline - clock()
+        if rem <= 0.0:
+            return
+        if rem > 3e-4:
+            time.sleep(rem - 2e-4)

@@ -242,9 +242,9 @@ def run_design(out_dir: Path, quick: bool = False, progress: bool = True,
         lines.append(f"  {k:<22} x_f {o['x_f']:.3f} m  y_f {o['y_f']:.3f} m  b_z {o['b_z']:.3f} m"
                      f"  SUF {o['suf_exact_N']:.1f} N (affine {o['suf_affine_N']:.1f} N)"
                      f"  binding: {o['binding']}")
-    for lim, g in gains.items():
+    for lim, gn in gains.items():
         lines.append(f"  {lim}: largest prong gain over the height curve "
-                     f"{100 * g['max_gain']:+.1f} % at b_z = {g['at_b_z']:.3f} m")
+                     f"{100 * gn['max_gain']:+.1f} % at b_z = {gn['at_b_z']:.3f} m")
     return {"summary": "\n".join(lines), "optima": optima, "curves": curves, "gains": gains,
             "figures": figs}
 

@@ -170,13 +170,17 @@ def ls_nullspace(M: FloatArray, r: FloatArray, rtol: float) -> tuple[FloatArray,
 
 @dataclass(frozen=True)
 class QpResult:
-    """Result of one backend solve: primal z, status text, success, infeasibility, iterations."""
+    """Result of one backend solve: primal z, status, success, infeasibility, iterations, duals.
+
+    ``dual`` holds one multiplier per row of C (non-zero where the row is active).
+    """
 
     z: FloatArray
     status: str
     ok: bool
     infeasible: bool
     iterations: int
+    dual: FloatArray | None = None
 
 
 class QpBackend(Protocol):
@@ -211,7 +215,7 @@ class ProxsuiteBackend:
     name = "proxsuite"
 
     def __init__(
-        self, max_iter: int = 300, eps_abs: float = 1e-9, update_preconditioner: bool = False
+        self, max_iter: int = 300, eps_abs: float = 1e-10, update_preconditioner: bool = False
     ) -> None:
         from proxsuite import proxqp
 
@@ -223,6 +227,7 @@ class ProxsuiteBackend:
         self.update_preconditioner = bool(update_preconditioner)
         self._qps: dict[tuple[int, int, int], object] = {}
         self._duals: dict[tuple[int, int, int], FloatArray] = {}
+        self._no_eq = np.zeros(0)
 
     def solve(
         self,
@@ -245,13 +250,16 @@ class ProxsuiteBackend:
             s.max_iter = self.max_iter
             s.verbose = False
             s.initial_guess = self._proxqp.InitialGuess.WARM_START
-            s.eps_primal_inf = getattr(self, "_pinf", 1e-4)
+            # The default infeasibility threshold (1e-4) flags thin but feasible sets.
+            s.eps_primal_inf = 1e-9
             qp.init(H, g, None, None, C, lb, ub, compute_preconditioner=True)  # type: ignore[attr-defined]
             self._qps[key] = qp
         else:
             qp.update(H, g, None, None, C, lb, ub,  # type: ignore[attr-defined]
                       update_preconditioner=self.update_preconditioner)
-        qp.solve(z_guess, None, self._duals.get(key))  # type: ignore[attr-defined]
+        x_guess = z_guess if z_guess is not None else np.zeros(n)
+        dual = self._duals.get(key)
+        qp.solve(x_guess, self._no_eq, dual if dual is not None else np.zeros(p))  # type: ignore[attr-defined]
         res = qp.results  # type: ignore[attr-defined]
         status = res.info.status
         z = np.array(res.x)
@@ -261,7 +269,7 @@ class ProxsuiteBackend:
         else:
             self._duals.pop(key, None)
         return QpResult(z, str(status).split(".")[-1], ok, status == self._infeasible,
-                        int(res.info.iter))
+                        int(res.info.iter), np.array(res.z) if ok else None)
 
 
 class DaqpBackend:
@@ -271,13 +279,18 @@ class DaqpBackend:
         iter_limit: Iteration cap per solve.
         time_limit_s: Time cap per solve [s] (0 disables).
         primal_tol: Primal feasibility tolerance.
+        eps_prox: Proximal-point regularisation (exact for semi-definite Hessians).
     """
 
     name = "daqp"
     _INF = 1e30
 
     def __init__(
-        self, iter_limit: int = 1000, time_limit_s: float = 5e-3, primal_tol: float = 1e-9
+        self,
+        iter_limit: int = 1000,
+        time_limit_s: float = 5e-3,
+        primal_tol: float = 1e-9,
+        eps_prox: float = 1e-6,
     ) -> None:
         import daqp
 
@@ -286,7 +299,10 @@ class DaqpBackend:
             "iter_limit": int(iter_limit),
             "time_limit": float(time_limit_s),
             "primal_tol": float(primal_tol),
-            "eps_prox": 0.0,
+            # The reduced Hessians are only positive semi-definite (a task has fewer rows than
+            # the freedom left): DAQP's proximal-point iterations solve them exactly, where a
+            # tiny Tikhonov term made it report false infeasibility (cond ~1e10).
+            "eps_prox": float(eps_prox),
         }
         self._models: dict[tuple[int, int, int], object] = {}
 
@@ -323,8 +339,10 @@ class DaqpBackend:
         ok = exitflag in (1, 2) and math.isfinite(float(z.sum()))
         if not ok:
             self._models.pop(key, None)  # drop a possibly bad working set
+        lam = info.get("lam")
         return QpResult(z, f"DAQP_EXITFLAG_{exitflag}", ok, exitflag == -1,
-                        int(info.get("iterations", 0)))
+                        int(info.get("iterations", 0)),
+                        np.array(lam) if ok and lam is not None else None)
 
 
 # --------------------------------------------------------------------------------------------
@@ -368,11 +386,13 @@ class HqpSolver:
         rank_rtol: Relative rank tolerance of the rank-revealing QR.
         freedom_atol: A level is skipped when ``max |A Z| ≤ freedom_atol`` (no freedom).
         feas_tol: Absolute tolerance on hard inequalities [N, N·m] when verifying solutions.
-        regularisation: Relative Tikhonov term added to each reduced Hessian (keeps the QP
-            strictly convex; the level's achieved value changes by O(regularisation)).
+        regularisation: Relative Tikhonov term added to each reduced Hessian (0 by default:
+            both backends handle semi-definite Hessians; a term biases the level's optimum).
         ls_first: Try the least-squares optimum before calling the QP backend.
         qp_margin: Relaxation of every QP bound [N, N·m] (well inside feas_tol), against false
             infeasibility when the previous levels left constraints exactly active.
+        dual_rtol: Relative multiplier above which an active hard row is frozen as an
+            equality for the lower levels.
     """
 
     def __init__(
@@ -382,9 +402,10 @@ class HqpSolver:
         rank_rtol: float = 1e-9,
         freedom_atol: float = 1e-9,
         feas_tol: float = 1e-6,
-        regularisation: float = 1e-10,
+        regularisation: float = 0.0,
         ls_first: bool = True,
         qp_margin: float = 1e-8,
+        dual_rtol: float = 1e-7,
     ) -> None:
         if isinstance(backend, str):
             if backend == "proxsuite":
@@ -401,6 +422,7 @@ class HqpSolver:
         self.regularisation = float(regularisation)
         self.ls_first = bool(ls_first)
         self.qp_margin = float(qp_margin)
+        self.dual_rtol = float(dual_rtol)
         self._x_prev: dict[int, FloatArray] = {}
 
     # ----------------------------------------------------------------------------------------
@@ -457,11 +479,13 @@ class HqpSolver:
             x0, Z, rank0 = ls_nullspace(L0.A * L0.w[:, None], L0.w * L0.b, self.rank_rtol)
         else:
             x0, Z, rank0 = np.zeros(n), np.eye(n), 0
-        # Hard inequalities, kept in reduced form: lo ≤ CZ z + cx ≤ up.
-        C_hard = L0.C
+        # Hard inequalities, kept in reduced form: lo ≤ CZ z + cx ≤ up. Rows frozen as
+        # equalities (strongly active at a level's optimum) leave this set; C_ver keeps every
+        # row for the final verification.
+        C_ver, lo_ver, up_ver = L0.C, L0.lb, L0.ub
         lo, up = L0.lb, L0.ub
-        CZ = C_hard @ Z
-        cx = C_hard @ x0
+        CZ = L0.C @ Z
+        cx = L0.C @ x0
         established = bool(L0.n_in == 0)
         times = [_perf() - t0]
         statuses = ["equalities"]
@@ -511,6 +535,7 @@ class HqpSolver:
             lo_r = lo - cx
             up_r = up - cx
             ok = False
+            dual = None
             if self.ls_first:
                 v = CZ @ z_ls
                 ok = bool(((v >= lo_r - tol) & (v <= up_r + tol)).all())
@@ -521,23 +546,41 @@ class HqpSolver:
                 z = z_ls
                 status = "solved_ls"
             else:
-                z, it = self._qp_level(k, L, problem, x0, Z, wAZ, res, CZ, lo_r, up_r,
-                                       CkZ if has_in else None, lk if has_in else None,
-                                       uk if has_in else None, established)
+                z, it, dual = self._qp_level(k, L, problem, x0, Z, wAZ, res, CZ, lo_r, up_r,
+                                             CkZ if has_in else None, lk if has_in else None,
+                                             uk if has_in else None, established)
                 status = "solved_qp"
             established = True
             # Fix the level's achieved values.
             x0 = x0 + Z @ z
-            cx = cx + CZ @ z
+            vh = CZ @ z
+            cx = cx + vh
+            last = k == n_levels - 1
+            if dual is not None and not last and CZ.shape[0]:
+                # Hard rows with a positive multiplier stay active on the whole optimal set
+                # (the gradient is the same at every optimum): freeze them as equalities.
+                # This removes the degenerate, thin feasible sets that made the backends
+                # report false infeasibility at the next levels.
+                d = np.abs(dual[: CZ.shape[0]])
+                act = (d > self.dual_rtol * max(1.0, float(d.max()))) & (
+                    (np.abs(vh - lo_r) <= tol) | (np.abs(vh - up_r) <= tol))
+                if act.any():
+                    M = np.concatenate([wAZ, CZ[act]]) if rank > 0 else CZ[act]
+                    _, Nk, rank_act = ls_nullspace(M, np.zeros(M.shape[0]), self.rank_rtol)
+                    rank = max(rank, rank_act)  # now "rank > 0" triggers the update below
+                    keep = ~act
+                    CZ, cx, lo, up = CZ[keep], cx[keep], lo[keep], up[keep]
             if has_in:
                 vk = CkZ @ z
                 s = np.maximum(0.0, np.maximum(vk - uk, lk - vk))
-                C_hard = np.concatenate([C_hard, L.C])
+                C_ver = np.concatenate([C_ver, L.C])
+                lo_ver = np.concatenate([lo_ver, L.lb - s])
+                up_ver = np.concatenate([up_ver, L.ub + s])
                 lo = np.concatenate([lo, L.lb - s])
                 up = np.concatenate([up, L.ub + s])
                 CZ = np.concatenate([CZ, CkZ])
                 cx = np.concatenate([cx, ck + vk])
-            if k < n_levels - 1 and rank > 0:
+            if not last and Nk.shape[1] < r:
                 Z = Z @ Nk
                 CZ = CZ @ Nk
             statuses.append(status)
@@ -548,8 +591,8 @@ class HqpSolver:
         # Verify against level 0 (and the fixed slacks).
         if not math.isfinite(float(x.sum())):
             raise FloatingPointError("non-finite solution")
-        vx = C_hard @ x
-        viol = np.maximum(lo - vx, vx - up)
+        vx = C_ver @ x
+        viol = np.maximum(lo_ver - vx, vx - up_ver)
         if viol.size and not bool((viol <= tol * 10.0).all()):
             worst = float(np.nanmax(viol)) if not np.isnan(viol).all() else math.nan
             self._raise_non_finite(levels, problem)
@@ -566,6 +609,10 @@ class HqpSolver:
                 violation = float(max(0.0, np.max(np.maximum(L.lb - vk, vk - L.ub))))
             else:
                 violation = 0.0
+            if not (math.isfinite(resid) and math.isfinite(violation)):
+                # A NaN in a weight, target or bound can leave x finite; never hide it.
+                self._raise_non_finite(levels, problem)
+                raise FloatingPointError(f"non-finite residual at level {k} ({L.name})")
             reports.append(LevelReport(L.name, statuses[k], n_free[k], ranks[k], resid,
                                        violation, times[k], iters[k]))
         return x, tuple(reports)
@@ -586,8 +633,8 @@ class HqpSolver:
         lk: FloatArray | None,
         uk: FloatArray | None,
         established: bool,
-    ) -> tuple[FloatArray, int]:
-        """Solve level k's reduced QP with the backend; returns (z, iterations)."""
+    ) -> tuple[FloatArray, int, FloatArray | None]:
+        """Solve level k's reduced QP; returns (z, iterations, multipliers of the hard rows)."""
         r = Z.shape[1]
         H = wAZ.T @ wAZ if wAZ.shape[0] else np.zeros((r, r))
         g = -(wAZ.T @ res) if wAZ.shape[0] else np.zeros(r)
@@ -650,7 +697,7 @@ class HqpSolver:
                               status=result.status, qp=failed, context=_context(problem))
         z = result.z[:r]
         self._x_prev[k] = x0 + Z @ z
-        return z, result.iterations
+        return z, result.iterations, result.dual[:nh] if result.dual is not None else None
 
 
 def _context(problem: WbcProblem | Sequence[Level]) -> SolveContext:

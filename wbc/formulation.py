@@ -155,13 +155,15 @@ class Regularisation:
     Attributes:
         torque_weight: Row weight of each joint torque [1/(N·m)] (scalar or per joint).
         force_weight: Row weight of the contact-force regularisation [1/N] (PITFALLS: needed
-            against internal forces; small so that torques still dominate).
+            against internal forces). Measured standing on 4 feet with torque_weight 1: 0 →
+            ±19.8 N sideways internal forces (max |τ| 8.2 N·m), 0.1 → ±19.1 N, 1.0 → ±4.2 N
+            (12.4 N·m), 3.0 → ±0.6 N (13.3 N·m).
         force_ref_N: Reference contact forces (3k,) world [N]; None shares the robot's weight
             evenly along the contact normals (respecting each contact's fz_max_N).
     """
 
     torque_weight: FloatArray | float = 1.0
-    force_weight: FloatArray | float = 0.1
+    force_weight: FloatArray | float = 1.0
     force_ref_N: FloatArray | None = None
 
 

@@ -197,8 +197,12 @@ class QpBackend(Protocol):
         lb: FloatArray,
         ub: FloatArray,
         z_guess: FloatArray | None,
+        first: bool = False,
     ) -> QpResult:
-        """Solve; ``key`` = (level, n, rows) selects the preallocated workspace."""
+        """Solve; ``key`` = (level, n, rows) selects the preallocated workspace.
+
+        ``first`` marks the first QP of a hierarchy, the only one that can be infeasible.
+        """
         ...
 
 
@@ -238,6 +242,7 @@ class ProxsuiteBackend:
         lb: FloatArray,
         ub: FloatArray,
         z_guess: FloatArray | None,
+        first: bool = False,
     ) -> QpResult:
         """Solve one level's QP (see :class:`QpBackend`)."""
         qp = self._qps.get(key)
@@ -250,13 +255,14 @@ class ProxsuiteBackend:
             s.max_iter = self.max_iter
             s.verbose = False
             s.initial_guess = self._proxqp.InitialGuess.WARM_START
-            # The default infeasibility threshold (1e-4) flags thin but feasible sets.
-            s.eps_primal_inf = 1e-9
             qp.init(H, g, None, None, C, lb, ub, compute_preconditioner=True)  # type: ignore[attr-defined]
             self._qps[key] = qp
         else:
             qp.update(H, g, None, None, C, lb, ub,  # type: ignore[attr-defined]
                       update_preconditioner=self.update_preconditioner)
+        # proxsuite's default infeasibility threshold (1e-4) flags the thin but feasible sets
+        # of the lower levels; only the first QP of a hierarchy can really be infeasible.
+        qp.settings.eps_primal_inf = 1e-4 if first else 1e-9  # type: ignore[attr-defined]
         x_guess = z_guess if z_guess is not None else np.zeros(n)
         dual = self._duals.get(key)
         qp.solve(x_guess, self._no_eq, dual if dual is not None else np.zeros(p))  # type: ignore[attr-defined]
@@ -315,6 +321,7 @@ class DaqpBackend:
         lb: FloatArray,
         ub: FloatArray,
         z_guess: FloatArray | None,
+        first: bool = False,
     ) -> QpResult:
         """Solve one level's QP (see :class:`QpBackend`)."""
         inf = self._INF
@@ -679,7 +686,7 @@ class HqpSolver:
         else:
             lq[:nh] -= margin
             uq[:nh] += margin
-        result = self.backend.solve(key, H, g, C, lq, uq, z_guess)
+        result = self.backend.solve(key, H, g, C, lq, uq, z_guess, not established)
         if not result.ok:
             self._x_prev.pop(k, None)
             self._raise_non_finite(
@@ -687,6 +694,11 @@ class HqpSolver:
             )
             failed = FailedQp(H.copy(), g.copy(), C.copy(), lq.copy(), uq.copy(), x0.copy(),
                               Z.copy())
+            if not established and not result.infeasible and _certified_infeasible(
+                CZ, lq[:nh], uq[:nh]
+            ):
+                result = QpResult(result.z, result.status + "+DAQP_INFEASIBLE_CERTIFICATE",
+                                  False, True, result.iterations)
             if result.infeasible and not established:
                 raise InfeasibleProblem(
                     "level-0 inequalities (friction, normal-force bounds, torque bounds) are "
@@ -698,6 +710,16 @@ class HqpSolver:
         z = result.z[:r]
         self._x_prev[k] = x0 + Z @ z
         return z, result.iterations, result.dual[:nh] if result.dual is not None else None
+
+
+def _certified_infeasible(C: FloatArray, lb: FloatArray, ub: FloatArray) -> bool:
+    """Return True if DAQP proves ``lb ≤ C z ≤ ub`` empty (error path only, not timed)."""
+    import daqp
+
+    n = C.shape[1]
+    _, _, exitflag, _ = daqp.solve(np.eye(n), np.zeros(n), np.ascontiguousarray(C),
+                                   np.minimum(ub, 1e30), np.maximum(lb, -1e30))
+    return bool(exitflag == -1)
 
 
 def _context(problem: WbcProblem | Sequence[Level]) -> SolveContext:

@@ -1,0 +1,196 @@
+"""The five-level formulation on the real ANYmal model: standing, on prongs, legs freed."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from hal.description import RobotDescription
+from wbc.errors import InfeasibleProblem, NonFiniteInput
+from wbc.formulation import LEVEL_NAMES, LevelBuilder, Regularisation, build_levels
+from wbc.hqp import HqpSolver
+from wbc.model import RobotModel, build_model
+from wbc.tasks import (
+    Contact,
+    VariableLayout,
+    base_angular_acceleration_task,
+    base_linear_acceleration_task,
+    compute_terms,
+    swing_foot_task,
+)
+
+BACKENDS = ["proxsuite", "daqp"]
+FRONT = ("LF_FOOT", "RF_FOOT")
+
+
+@pytest.fixture(scope="module")
+def robot(anymal: RobotDescription) -> RobotModel:
+    return build_model(anymal)
+
+
+def contacts_for(robot: RobotModel, names, **kw) -> list[Contact]:
+    return [Contact(n, i, **kw) for n, i in zip(names, robot.contact_frame_ids(names), strict=True)]
+
+
+def motion_tasks(robot, data, q, contacts, swing=(), lift_m=0.1):
+    lay = VariableLayout(robot.nv, len(contacts))
+    base = robot.base_frame_id
+    R_des = pin.Quaternion(q[3:7]).toRotationMatrix()
+    swing_tasks = []
+    for foot in swing:
+        fid = robot.foot_contact_frame_ids[foot]
+        p_ref = data.oMf[fid].translation + np.array([0.0, 0.0, lift_m])
+        swing_tasks.append(swing_foot_task(robot.model, data, lay, fid, p_ref, 100.0, 20.0,
+                                           name=f"swing_{foot}"))
+    return [
+        [base_angular_acceleration_task(robot.model, data, lay, base, R_des, 100.0, 20.0)],
+        [base_linear_acceleration_task(robot.model, data, lay, base, q[:3], 100.0, 20.0)],
+        swing_tasks,
+        [],
+    ]
+
+
+def solve(robot, q, contact_names, backend, swing=(), tau_max=None, **contact_kw):
+    data = robot.new_data()
+    v = np.zeros(robot.nv)
+    terms = compute_terms(robot.model, data, q, v)
+    contacts = contacts_for(robot, contact_names, **contact_kw)
+    tasks = motion_tasks(robot, data, q, contacts, swing)
+    tau = robot.tau_max_Nm if tau_max is None else tau_max
+    problem = build_levels(robot.model, data, q, v, contacts, tasks, tau, robot.desc.friction,
+                           terms)
+    return problem, HqpSolver(backend).solve(problem), data
+
+
+def check_physics(robot, problem, sol, q, data, mu):
+    # Newton: Σ λ = m (a_com − g).
+    com_data = robot.new_data()
+    pin.centerOfMass(robot.model, com_data, q, np.zeros(robot.nv), sol.qdd)
+    expected = robot.mass_kg * (com_data.acom[0] - robot.model.gravity.linear)
+    np.testing.assert_allclose(sol.forces.sum(axis=0), expected, rtol=1e-6, atol=1e-6)
+    assert np.all(np.abs(sol.tau) <= robot.tau_max_Nm + 1e-6)
+    fz = sol.forces[:, 2]
+    assert np.all(fz >= -1e-9)
+    assert np.all(np.abs(sol.forces[:, :2]) <= mu / math.sqrt(2.0) * fz[:, None] + 1e-6)
+    # Torques agree with inverse dynamics: M q̈ + h − J_cᵀ λ = [0; τ].
+    J_c = np.vstack([pin.getFrameJacobian(robot.model, data, c.frame_id,
+                                          pin.LOCAL_WORLD_ALIGNED)[:3] for c in problem.contacts])
+    gen = pin.rnea(robot.model, robot.new_data(), q, np.zeros(robot.nv), sol.qdd) - J_c.T @ (
+        sol.forces.reshape(-1))
+    np.testing.assert_allclose(gen[:6], 0.0, atol=1e-6)
+    np.testing.assert_allclose(gen[6:], sol.tau, atol=1e-6)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_standing_on_four_feet(robot, backend):
+    q = robot.q_stand()
+    problem, sol, data = solve(robot, q, robot.desc.feet, backend)
+    assert [lv.name for lv in problem.levels] == list(LEVEL_NAMES)
+    assert problem.levels[0].A.shape == (18, 30)
+    np.testing.assert_allclose(sol.qdd, 0.0, atol=1e-9)
+    check_physics(robot, problem, sol, q, data, robot.desc.friction)
+    assert [r.status for r in sol.levels][3] == "empty"
+    assert sol.levels[1].residual < 1e-9 and sol.levels[2].residual < 1e-9
+    # The force regularisation keeps the internal (sideways) forces small.
+    assert np.abs(sol.forces[:, :2]).max() < 6.0
+
+
+def test_force_regularisation_removes_internal_forces(robot):
+    q = robot.q_stand()
+    data = robot.new_data()
+    v = np.zeros(robot.nv)
+    terms = compute_terms(robot.model, data, q, v)
+    contacts = contacts_for(robot, robot.desc.feet)
+    tasks = motion_tasks(robot, data, q, contacts)
+    side = []
+    for fw in (0.0, 3.0):
+        b = LevelBuilder(robot.model, robot.tau_max_Nm, robot.desc.friction,
+                         Regularisation(force_weight=fw))
+        sol = HqpSolver("daqp").solve(b.build(data, q, v, contacts, tasks, terms))
+        side.append(np.abs(sol.forces[:, :2]).max())
+    assert side[0] > 10.0 > 1.0 > side[1]
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_on_both_prongs_level3_has_no_freedom(robot, backend):
+    q = robot.q_on_prongs()
+    names = [*robot.desc.feet, *robot.prong_frame_ids]
+    problem, sol, data = solve(robot, q, names, backend)
+    assert problem.levels[0].A.shape == (24, 36)
+    assert sol.levels[0].rank == 23  # feet + prongs on one rigid base: one dependent row
+    assert sol.levels[2].status == "no_freedom"
+    assert 2 in sol.no_freedom_levels()
+    np.testing.assert_allclose(sol.qdd, 0.0, atol=1e-8)
+    check_physics(robot, problem, sol, q, data, robot.desc.friction)
+    assert np.all(sol.forces[4:, 2] > 1.0)  # the prongs carry load
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_front_legs_freed_on_prongs(robot, backend):
+    q = robot.q_on_prongs()
+    names = ["LH_FOOT", "RH_FOOT", *robot.prong_frame_ids]
+    problem, sol, data = solve(robot, q, names, backend, swing=FRONT)
+    assert problem.levels[3].task_names == tuple(f"swing_{f}" for f in FRONT)
+    assert sol.levels[3].status in ("solved_ls", "solved_qp")
+    assert sol.levels[3].residual < 1e-6  # both swing feet get their 10 m/s² upward
+    check_physics(robot, problem, sol, q, data, robot.desc.friction)
+    for foot in FRONT:
+        fid = robot.foot_contact_frame_ids[foot]
+        J = pin.getFrameJacobian(robot.model, data, fid, pin.LOCAL_WORLD_ALIGNED)[:3]
+        np.testing.assert_allclose(J @ sol.qdd, [0.0, 0.0, 10.0], atol=1e-6)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_normal_force_cap_blends_a_contact_out(robot, backend):
+    q = robot.q_stand()
+    data = robot.new_data()
+    v = np.zeros(robot.nv)
+    terms = compute_terms(robot.model, data, q, v)
+    contacts = contacts_for(robot, robot.desc.feet)
+    contacts[0] = Contact(contacts[0].name, contacts[0].frame_id, fz_max_N=10.0)
+    tasks = motion_tasks(robot, data, q, contacts)
+    problem = LevelBuilder(robot.model, robot.tau_max_Nm, robot.desc.friction).build(
+        data, q, v, contacts, tasks, terms)
+    sol = HqpSolver(backend).solve(problem)
+    assert sol.forces[0, 2] <= 10.0 + 1e-6
+    np.testing.assert_allclose(sol.forces[:, 2].sum(), robot.mass_kg * 9.81, rtol=1e-6)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_too_weak_actuators_are_infeasible(robot, backend):
+    # Level 1 alone lets the robot fall, so weak actuators only become infeasible when the
+    # feet must push: 50 N per foot needs far more than 0.5 N·m at the joints.
+    with pytest.raises(InfeasibleProblem) as info:
+        solve(robot, robot.q_stand(), robot.desc.feet, backend,
+              tau_max=np.full(robot.nv - 6, 0.5), fz_min_N=50.0)
+    assert info.value.context.q is not None
+
+
+def test_non_finite_state_is_rejected(robot):
+    q = robot.q_stand()
+    q[4] = math.nan
+    data = robot.new_data()
+    with pytest.raises(NonFiniteInput, match=r"^q"):
+        LevelBuilder(robot.model, robot.tau_max_Nm, 0.7).build(
+            data, q, np.zeros(robot.nv), [], [[], [], [], []],
+            compute_terms(robot.model, data, robot.q_stand(), np.zeros(robot.nv)))
+
+
+def test_non_finite_task_target_names_the_task(robot):
+    q = robot.q_stand()
+    data = robot.new_data()
+    v = np.zeros(robot.nv)
+    terms = compute_terms(robot.model, data, q, v)
+    contacts = contacts_for(robot, robot.desc.feet)
+    lay = VariableLayout(robot.nv, 4)
+    bad = base_linear_acceleration_task(robot.model, data, lay, robot.base_frame_id,
+                                        np.array([0.0, math.nan, 0.5]), 100.0, 20.0)
+    tasks = motion_tasks(robot, data, q, contacts)
+    tasks[1] = [bad]
+    problem = LevelBuilder(robot.model, robot.tau_max_Nm, 0.7).build(data, q, v, contacts,
+                                                                     tasks, terms)
+    with pytest.raises(NonFiniteInput, match=r"level 2 \(torso_linear\)\.b \(task 'base_linear'"):
+        HqpSolver("daqp").solve(problem)

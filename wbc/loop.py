@@ -36,16 +36,22 @@ Pacing = Literal["realtime", "bus"]
 class Bus(Protocol):
     """What the loop needs of the HAL driver."""
 
-    def receive(self, timeout_s: float = 0.0) -> tuple[JointState, ImuSample]: ...
+    def receive(self, timeout_s: float = 0.0) -> tuple[JointState, ImuSample]:
+        """Drain the bus; wait up to ``timeout_s`` [s] for the actuators' answers."""
+        ...
 
-    def send(self, cmd: JointCommand) -> None: ...
+    def send(self, cmd: JointCommand) -> None:
+        """Send one command per actuator."""
+        ...
 
 
 class TickHandler(Protocol):
     """Compute this tick's command; may record extra stage times in ``timer``."""
 
     def __call__(self, tick: int, t_s: float, state: JointState, imu: ImuSample,
-                 timer: StageTimer) -> JointCommand: ...
+                 timer: StageTimer) -> JointCommand:
+        """Return the command of tick ``tick`` at controller time ``t_s`` [s]."""
+        ...
 
 
 STAGES = ("receive", "estimate", "supervise", "control", "send", "publish", "tick")

@@ -38,7 +38,12 @@ def blueprint() -> rrb.Blueprint:
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
-                rrb.Spatial3DView(origin="world", name="Robot and contact forces"),
+                rrb.Spatial3DView(
+                    origin="world", name="Robot and contact forces",
+                    # Front-left three-quarter view of a robot standing at the origin [m].
+                    eye_controls=rrb.EyeControls3D(position=[1.3, 1.1, 0.8],
+                                                   look_target=[0.0, 0.0, 0.25],
+                                                   eye_up=[0.0, 0.0, 1.0])),
                 rrb.TextLogView(origin="log", name="Phase and safety events"),
                 row_shares=[3, 1],
             ),
@@ -54,7 +59,10 @@ def blueprint() -> rrb.Blueprint:
             ),
             column_shares=[3, 2, 2],
         ),
-        collapse_panels=False,
+        # The views fill the window; the side panels open on demand, the time bar stays.
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed", timeline="controller_time"),
     )
 
 
@@ -167,7 +175,8 @@ class RerunTelemetryLogger:
             vecs = np.array([np.asarray(forces[n]) for n in names]) * FORCE_SCALE_M_PER_N
             colors = [_IN_CONTACT if state.get(n, False) else _NO_CONTACT for n in names]
             rec.log("world/contacts/forces", rr.Arrows3D(origins=origins, vectors=vecs,
-                                                         colors=colors, labels=names))
+                                                         colors=colors, labels=names,
+                                                         show_labels=False))
             rec.log("world/contacts/state", rr.Points3D(origins, radii=0.02, colors=colors))
 
     def _log_timing(self, f: Mapping[str, Any]) -> None:

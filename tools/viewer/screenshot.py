@@ -2,34 +2,67 @@
 
 ``python -m tools.viewer.screenshot REC.rrd OUT.png`` serves the recording with
 ``rerun --serve-web`` bound to 127.0.0.1 (analytics disabled in a private state directory),
-opens it in headless Chromium with a fresh profile and no background networking, waits for
-the viewer to render, and saves the picture.
+opens it in headless Chromium (fresh profile, no background networking, DevTools on
+127.0.0.1 only) and drives the page over the DevTools protocol: navigate, wait until the
+WebAssembly viewer has drawn the whole recording, then ``Page.captureScreenshot``.
+
+Why not ``chromium --screenshot``: it fires at the page's load event, long before the wasm
+viewer has compiled, connected and ingested the data (the picture is the loading screen).
+Readiness here is "the page has a canvas and two consecutive captures ``settle_s`` apart are
+identical" (the viewer follows the stream, so the picture changes until the last row is in),
+bounded by ``timeout_s``.
+
+Rendering: Chromium has no GPU here; the viewer runs on WebGL over SwiftShader (ANGLE's
+software Vulkan/GL, ``--use-angle=swiftshader --enable-unsafe-swiftshader``).
+``--disable-gpu`` is deliberately NOT passed: with it Chromium offers no WebGL context at all
+and the viewer cannot start (see :data:`CHROMIUM_FLAGS`).
+
+Every process is started in its own process group and killed as a group (the ``rerun``
+launcher execs a child viewer binary that would otherwise outlive ``terminate()``).
 """
 
 from __future__ import annotations
 
 import argparse
+import asyncio
 import base64
 import json
 import os
 import shutil
 import signal
-import socket
-import struct
 import subprocess
 import sys
 import tempfile
 import time
-import urllib.request
-from collections.abc import Sequence
+import urllib.parse
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import IO, Any
 
-from tools.telemetry.zenoh_config import free_tcp_port
+CHROMIUM_FLAGS: tuple[str, ...] = (
+    "--headless",  # Chromium >= 132: the new headless mode (same as --headless=new)
+    "--no-sandbox",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--no-default-browser-check",
+    "--disable-default-apps",
+    "--disable-extensions",
+    "--metrics-recording-only",
+    "--password-store=basic",
+    # WebGL on SwiftShader; --disable-gpu would leave the viewer without WebGL.
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--hide-scrollbars",
+    "--mute-audio",
+)
+"""Chromium flags (the issue's list, without ``--disable-gpu``: see the module docstring)."""
 
-CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu",
-                  "--disable-background-networking",
-                  "--disable-component-update", "--disable-sync", "--no-first-run",
-                  "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--hide-scrollbars")
+
+class ScreenshotError(RuntimeError):
+    """The screenshot could not be taken (the message says which step failed)."""
 
 
 def find_chromium() -> str | None:
@@ -41,127 +74,252 @@ def find_chromium() -> str | None:
     return None
 
 
+@dataclass
+class ShotReport:
+    """What happened while taking the screenshot.
+
+    Attributes:
+        path: The PNG written.
+        seconds: Wall time from launching Chromium to the final capture [s].
+        captures: Captures taken while waiting for the picture to settle.
+        settled: True when two consecutive captures were identical (else the timeout hit).
+        pids: Every process started (rerun server, chromium), all ended on return.
+    """
+
+    path: Path
+    seconds: float
+    captures: int
+    settled: bool
+    pids: list[int] = field(default_factory=list)
+
+
+def start_group(cmd: Sequence[str], env: dict[str, str],
+                log: IO[bytes] | int) -> subprocess.Popen[bytes]:
+    """Start ``cmd`` in a new session (its own process group), output to ``log``."""
+    return subprocess.Popen(list(cmd), env=env, stdin=subprocess.DEVNULL, stdout=log,
+                            stderr=subprocess.STDOUT, start_new_session=True)
+
+
+def stop_group(proc: subprocess.Popen[bytes], timeout_s: float = 10.0) -> None:
+    """SIGTERM the process group of ``proc``, SIGKILL it after ``timeout_s`` [s]; reap."""
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            pass
+        try:
+            proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            continue
+        if sig == signal.SIGTERM:
+            # The leader is gone; make sure no member of its group survives it.
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        return
+
+
 def screenshot(rrd: Path, out: Path, *, width: int = 1600, height: int = 900,
-               render_wait_s: float = 25.0) -> Path:
-    """Render ``rrd`` in the web viewer and save a PNG to ``out``; returns ``out``."""
+               timeout_s: float = 180.0, settle_s: float = 5.0,
+               on_spawn: Callable[[int], None] | None = None) -> ShotReport:
+    """Render ``rrd`` in the Rerun web viewer and save a PNG to ``out``.
+
+    Args:
+        rrd: Recording to show.
+        out: PNG to write (parent directories are created).
+        width: Window width [px].
+        height: Window height [px].
+        timeout_s: Longest wait for the picture to settle [s]; the last capture is kept.
+        settle_s: Interval between the captures that must be identical [s].
+        on_spawn: Called with the pid of each process started (tests watch their sockets).
+
+    Raises:
+        FileNotFoundError: Chromium or the rrd file is missing.
+        ScreenshotError: a step failed (server, browser, DevTools, blank page).
+    """
+    from tools.telemetry.zenoh_config import free_tcp_port
     from tools.viewer.app import _wait_port
     from tools.viewer.rerun_env import prepare_rerun_environment, rerun_cli
 
     chromium = find_chromium()
     if chromium is None:
         raise FileNotFoundError("chromium not installed (apt-get install -y chromium)")
-    with tempfile.TemporaryDirectory(prefix="prong-shot-") as tmp:
-        env = prepare_rerun_environment(Path(tmp) / "rerun")
+    if not rrd.is_file():
+        raise FileNotFoundError(f"rrd: no such recording {rrd}")
+    procs: list[subprocess.Popen[bytes]] = []
+    with tempfile.TemporaryDirectory(prefix="prong-shot-") as tmp_s:
+        tmp = Path(tmp_s)
+        env = prepare_rerun_environment(tmp / "rerun")
         web_port, grpc_port = free_tcp_port(), free_tcp_port()
-        server = subprocess.Popen(
-            [rerun_cli(), "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port",
-             str(web_port), "--port", str(grpc_port), "--hide-welcome-screen", str(rrd)],
-            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                start_new_session=True)
-        try:
-            _wait_port("127.0.0.1", web_port, 30.0)
-            time.sleep(1.0)
-            url = (f"http://127.0.0.1:{web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A"
-                   f"{grpc_port}%2Fproxy")
-            out.parent.mkdir(parents=True, exist_ok=True)
-            cdp_port = free_tcp_port()
-            browser = subprocess.Popen(
-                [chromium, *CHROMIUM_FLAGS, f"--user-data-dir={tmp}/chromium",
-                 f"--window-size={width},{height}", f"--remote-debugging-port={cdp_port}",
-                 "--remote-debugging-address=127.0.0.1", "--remote-allow-origins=*", url],
-                env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                start_new_session=True)
+        with open(tmp / "rerun.log", "wb") as rlog, open(tmp / "chromium.log", "wb") as clog:
             try:
-                _wait_port("127.0.0.1", cdp_port, 30.0)
-                time.sleep(render_wait_s)  # the wasm viewer compiles and renders in real time
-                png = _cdp_screenshot(cdp_port)
-            finally:
-                os.killpg(browser.pid, signal.SIGTERM)
+                server = start_group(
+                    [rerun_cli(), "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port",
+                     str(web_port), "--port", str(grpc_port), "--hide-welcome-screen",
+                     str(rrd)], env, rlog)
+                procs.append(server)
+                if on_spawn:
+                    on_spawn(server.pid)
                 try:
-                    browser.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    os.killpg(browser.pid, signal.SIGKILL)
-                    browser.wait(timeout=10)
-            out.write_bytes(png)
-        finally:
-            os.killpg(server.pid, signal.SIGTERM)
+                    _wait_port("127.0.0.1", web_port, 30.0)
+                    _wait_port("127.0.0.1", grpc_port, 30.0)
+                except TimeoutError as exc:
+                    raise ScreenshotError(f"rerun --serve-web: {exc}; log: "
+                                          f"{_tail(tmp / 'rerun.log')}") from exc
+                proxy = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
+                url = (f"http://127.0.0.1:{web_port}/?url="
+                       f"{urllib.parse.quote(proxy, safe='')}&renderer=webgl")
+                profile = tmp / "chromium-profile"
+                t0 = time.monotonic()
+                browser = start_group(
+                    [chromium, *CHROMIUM_FLAGS, f"--user-data-dir={profile}",
+                     f"--window-size={width},{height}", "--remote-debugging-port=0",
+                     "--remote-debugging-address=127.0.0.1", "about:blank"], env, clog)
+                procs.append(browser)
+                if on_spawn:
+                    on_spawn(browser.pid)
+                ws_url = _devtools_page(profile, browser, timeout_s=30.0)
+                png, captures, settled = asyncio.run(
+                    _capture_when_settled(ws_url, url, width, height, timeout_s, settle_s))
+                seconds = time.monotonic() - t0
+            except ScreenshotError as exc:
+                raise ScreenshotError(f"{exc} (chromium log: {_tail(tmp / 'chromium.log')})") \
+                    from exc
+            finally:
+                for p in reversed(procs):
+                    stop_group(p)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_bytes(png)
+    return ShotReport(out, seconds, captures, settled, [p.pid for p in procs])
+
+
+def _tail(path: Path, n: int = 1500) -> str:
+    try:
+        return path.read_text(errors="replace")[-n:]
+    except OSError:
+        return "(no log)"
+
+
+def _devtools_page(profile: Path, browser: subprocess.Popen[bytes], timeout_s: float) -> str:
+    """WebSocket URL of the browser's first page (from DevToolsActivePort, no port race)."""
+    import urllib.request
+
+    marker = profile / "DevToolsActivePort"
+    deadline = time.monotonic() + timeout_s
+    while not marker.exists():
+        if browser.poll() is not None:
+            raise ScreenshotError(f"chromium exited with code {browser.returncode}")
+        if time.monotonic() > deadline:
+            raise ScreenshotError(f"chromium wrote no {marker.name} within {timeout_s:.0f} s")
+        time.sleep(0.1)
+    port = 0
+    while time.monotonic() < deadline:
+        lines = marker.read_text().split()
+        if lines and lines[0].isdigit():
+            port = int(lines[0])
+            break
+        time.sleep(0.1)
+    if not port:
+        raise ScreenshotError(f"{marker}: no port")
+    while time.monotonic() < deadline:
+        try:
+            with urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=5) as r:
+                pages = [t for t in json.loads(r.read()) if t.get("type") == "page"]
+        except OSError:
+            pages = []
+        if pages:
+            return str(pages[0]["webSocketDebuggerUrl"])
+        time.sleep(0.2)
+    raise ScreenshotError("chromium has no page to capture")
+
+
+class _Cdp:
+    """Minimal DevTools-protocol client over one page websocket (commands in order)."""
+
+    def __init__(self, ws: Any) -> None:
+        self.ws = ws
+        self._id = 0
+
+    async def call(self, method: str, params: dict[str, Any] | None = None,
+                   timeout_s: float = 60.0) -> dict[str, Any]:
+        self._id += 1
+        my_id = self._id
+        await self.ws.send(json.dumps({"id": my_id, "method": method, "params": params or {}}))
+        deadline = time.monotonic() + timeout_s
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise ScreenshotError(f"DevTools {method}: no answer within {timeout_s:.0f} s")
             try:
-                server.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                os.killpg(server.pid, signal.SIGKILL)
-                server.wait(timeout=10)
-    if not out.exists():
-        raise RuntimeError(f"chromium wrote no screenshot at {out}")
-    return out
+                raw = await asyncio.wait_for(self.ws.recv(), left)
+            except TimeoutError:
+                continue
+            msg = json.loads(raw)
+            if msg.get("id") == my_id:
+                if "error" in msg:
+                    raise ScreenshotError(f"DevTools {method}: {msg['error']}")
+                return dict(msg.get("result", {}))
+
+
+async def _capture_when_settled(ws_url: str, url: str, width: int, height: int,
+                                timeout_s: float, settle_s: float) -> tuple[bytes, int, bool]:
+    import websockets
+
+    async with websockets.connect(ws_url, max_size=1 << 28, open_timeout=30) as ws:
+        cdp = _Cdp(ws)
+        await cdp.call("Emulation.setDeviceMetricsOverride",
+                       {"width": width, "height": height, "deviceScaleFactor": 1,
+                        "mobile": False})
+        await cdp.call("Page.enable")
+        nav = await cdp.call("Page.navigate", {"url": url})
+        if nav.get("errorText"):
+            raise ScreenshotError(f"navigate {url}: {nav['errorText']}")
+        deadline = time.monotonic() + timeout_s
+        while True:  # the wasm app creates its canvas once compiled
+            r = await cdp.call("Runtime.evaluate",
+                               {"expression": "document.querySelector('canvas') !== null",
+                                "returnByValue": True})
+            if r.get("result", {}).get("value") is True:
+                break
+            if time.monotonic() > deadline:
+                raise ScreenshotError(f"the viewer drew no canvas within {timeout_s:.0f} s")
+            await asyncio.sleep(1.0)
+        previous: bytes | None = None
+        captures = 0
+        while True:
+            await asyncio.sleep(settle_s)
+            shot = await cdp.call("Page.captureScreenshot", {"format": "png"}, timeout_s=120)
+            png = base64.b64decode(shot["data"])
+            captures += 1
+            if png == previous:
+                return png, captures, True
+            previous = png
+            if time.monotonic() > deadline:
+                return png, captures, False
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point."""
-    p = argparse.ArgumentParser(prog="python -m tools.viewer.screenshot", description=__doc__)
+    """Entry point: prints the PNG path and the report as one JSON line."""
+    p = argparse.ArgumentParser(prog="python -m tools.viewer.screenshot", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("rrd", type=Path)
     p.add_argument("out", type=Path)
-    p.add_argument("--wait", type=float, default=25.0, help="render time budget [s]")
+    p.add_argument("--width", type=int, default=1600, help="[px]")
+    p.add_argument("--height", type=int, default=900, help="[px]")
+    p.add_argument("--timeout", type=float, default=180.0, help="longest render wait [s]")
+    p.add_argument("--settle", type=float, default=5.0,
+                   help="interval of the identical captures that end the wait [s]")
     a = p.parse_args(argv)
-    screenshot(a.rrd, a.out, render_wait_s=a.wait)
-    print(a.out)
+    try:
+        rep = screenshot(a.rrd, a.out, width=a.width, height=a.height, timeout_s=a.timeout,
+                         settle_s=a.settle)
+    except (FileNotFoundError, ScreenshotError) as exc:
+        print(f"screenshot: {exc}", file=sys.stderr)
+        return 1
+    print(json.dumps({"path": str(rep.path), "seconds": round(rep.seconds, 1),
+                      "captures": rep.captures, "settled": rep.settled}))
     return 0
-
-
-def _cdp_screenshot(port: int, timeout_s: float = 60.0) -> bytes:
-    """Capture the first page of a Chromium on ``port`` via the DevTools protocol (PNG)."""
-    with urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=10) as r:
-        pages = [t for t in json.loads(r.read()) if t.get("type") == "page"]
-    if not pages:
-        raise RuntimeError("chromium has no page to capture")
-    ws_url = pages[0]["webSocketDebuggerUrl"]
-    path = ws_url.split(f"127.0.0.1:{port}", 1)[1]
-    with socket.create_connection(("127.0.0.1", port), timeout=timeout_s) as sock:
-        key = base64.b64encode(os.urandom(16)).decode()
-        sock.sendall((f"GET {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\n"
-                      f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\n"
-                      "Sec-WebSocket-Version: 13\r\n\r\n").encode())
-        head = b""
-        while b"\r\n\r\n" not in head:
-            chunk = sock.recv(4096)
-            if not chunk:
-                raise RuntimeError("DevTools websocket handshake failed")
-            head += chunk
-        if not head.startswith(b"HTTP/1.1 101"):
-            raise RuntimeError(f"DevTools refused the websocket: {head[:200]!r}")
-        buf = head.split(b"\r\n\r\n", 1)[1]
-        msg = json.dumps({"id": 1, "method": "Page.captureScreenshot",
-                          "params": {"format": "png"}}).encode()
-        mask = os.urandom(4)
-        header = bytes([0x81]) + (bytes([0x80 | len(msg)]) if len(msg) < 126
-                                  else bytes([0x80 | 126]) + struct.pack(">H", len(msg)))
-        sock.sendall(header + mask + bytes(b ^ mask[i % 4] for i, b in enumerate(msg)))
-
-        def read(n: int) -> bytes:
-            nonlocal buf
-            while len(buf) < n:
-                chunk = sock.recv(1 << 20)
-                if not chunk:
-                    raise RuntimeError("DevTools websocket closed")
-                buf += chunk
-            data, buf = buf[:n], buf[n:]
-            return data
-
-        payload = b""
-        while True:
-            b0, b1 = read(2)
-            n = b1 & 0x7F
-            if n == 126:
-                n = struct.unpack(">H", read(2))[0]
-            elif n == 127:
-                n = struct.unpack(">Q", read(8))[0]
-            payload += read(n)
-            if b0 & 0x80:  # final fragment
-                reply = json.loads(payload)
-                if reply.get("id") == 1:
-                    if "error" in reply:
-                        raise RuntimeError(f"captureScreenshot: {reply['error']}")
-                    return base64.b64decode(reply["result"]["data"])
-                payload = b""
 
 
 if __name__ == "__main__":

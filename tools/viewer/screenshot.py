@@ -12,10 +12,11 @@ Readiness here is "the page has a canvas and two consecutive captures ``settle_s
 identical" (the viewer follows the stream, so the picture changes until the last row is in),
 bounded by ``timeout_s``.
 
-Rendering: Chromium has no GPU here; the viewer runs on WebGL over SwiftShader (ANGLE's
-software Vulkan/GL, ``--use-angle=swiftshader --enable-unsafe-swiftshader``).
-``--disable-gpu`` is deliberately NOT passed: with it Chromium offers no WebGL context at all
-and the viewer cannot start (see :data:`CHROMIUM_FLAGS`).
+Rendering: there is no GPU; the viewer runs on WebGL over SwiftShader (ANGLE's software
+renderer, ``--use-angle=swiftshader --enable-unsafe-swiftshader``). With those two flags
+``--disable-gpu`` can stay on (checked with Chromium 150: the viewer renders either way, its
+top bar says "Software rasterizer"). Recent Chromium no longer falls back to SwiftShader for
+WebGL on its own, hence ``--enable-unsafe-swiftshader`` (not tried without it).
 
 Every process is started in its own process group and killed as a group (the ``rerun``
 launcher execs a child viewer binary that would otherwise outlive ``terminate()``).
@@ -43,6 +44,7 @@ from typing import IO, Any
 CHROMIUM_FLAGS: tuple[str, ...] = (
     "--headless",  # Chromium >= 132: the new headless mode (same as --headless=new)
     "--no-sandbox",
+    "--disable-gpu",
     "--disable-background-networking",
     "--disable-component-update",
     "--disable-sync",
@@ -52,13 +54,13 @@ CHROMIUM_FLAGS: tuple[str, ...] = (
     "--disable-extensions",
     "--metrics-recording-only",
     "--password-store=basic",
-    # WebGL on SwiftShader; --disable-gpu would leave the viewer without WebGL.
+    # WebGL on SwiftShader (software): the wasm viewer needs a WebGL context.
     "--use-angle=swiftshader",
     "--enable-unsafe-swiftshader",
     "--hide-scrollbars",
     "--mute-audio",
 )
-"""Chromium flags (the issue's list, without ``--disable-gpu``: see the module docstring)."""
+"""Chromium flags: the issue's list plus SwiftShader WebGL (see the module docstring)."""
 
 
 class ScreenshotError(RuntimeError):

@@ -1,0 +1,488 @@
+"""The robot process's link to the outside: Zenoh session, telemetry, commands, viewer child.
+
+``deploy/run_robot.py`` owns one :class:`RobotLink`::
+
+    link = RobotLink("anymal_b", None, ["tcp/127.0.0.1:7447"], handler, Path("trial.rrd"),
+                     description=desc)
+    link.start()                       # session, publisher, command server, viewer child
+    try:
+        loop = ControlLoop(..., after_tick=lambda tick, t, timer: link.publish(
+            snapshot_from_loop(...)))
+        loop.run(...)
+    finally:
+        link.stop()                    # final meta, the viewer finishes the .rrd, session closed
+
+:meth:`RobotLink.publish` is the only call of the control loop: a deque append that never
+blocks (see :class:`~tools.telemetry.publisher.TelemetryPublisher`). Everything else runs on
+threads or in the viewer process that the link starts and stops.
+
+:func:`snapshot_from_loop` builds a :class:`~tools.telemetry.schema.TelemetrySnapshot` from the
+controller's own data with fresh float64 copies (so the snapshot can be handed over without
+another copy), and :func:`can_counters_from` / :func:`stage_times_from` flatten the driver's
+counters and the loop's stage timer.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import zenoh
+
+from tools.telemetry.publisher import PublisherConfig, TelemetryPublisher
+from tools.telemetry.schema import SEVERITIES, Rfp, SafetyEvent, TelemetrySnapshot, topic_key
+from tools.telemetry.zenoh_config import load_config
+
+log = logging.getLogger(__name__)
+
+REPO = Path(__file__).resolve().parents[2]
+CONTACT_THRESHOLD_N = 5.0
+"""Default normal-force threshold [N] above which a contact counts as closed."""
+
+
+class RobotLinkError(RuntimeError):
+    """The link could not start (the message names the part: session, viewer...)."""
+
+
+class RobotLink:
+    """Zenoh session, telemetry publisher, operator command server and viewer child process.
+
+    Args:
+        robot: Robot name in the key expressions (``prong/<robot>/...``), a plain name.
+        zenoh_config_path: Zenoh JSON5 of the robot process (default ``deploy/zenoh/sim.json5``).
+        listen: Listen endpoints (replace the file's when non-empty), e.g.
+            ``["tcp/127.0.0.1:7447"]``.
+        command_handler: ``handler(command, args, operator) -> (accepted, reason)``, thread-safe
+            (it runs on the command server's thread); ``None``: no command server.
+        rrd_path: Write a Rerun recording here with a viewer child process
+            (``python -m tools.viewer --rrd``); ``None``: no viewer.
+        description: The robot description (for the snapshot check ``(nq, nv, n_joints)`` and
+            the viewer's model); default: loaded by ``robot``'s name when a viewer or the
+            check needs it.
+        description_name: Name or TOML path the viewer loads (default ``robot``).
+        viewer_config_path: Zenoh JSON5 of the viewer (default ``deploy/zenoh/sim.json5``,
+            client mode); with TLS/ACL configs also ``viewer_user`` and
+            ``viewer_password_file``.
+        viewer_user: Username of the viewer (usrpwd).
+        viewer_password_file: File holding its password.
+        publisher_config: Queue length, topic policies (``dims`` is filled in if unset).
+        viewer_start_timeout_s: Longest wait for the viewer to subscribe [s].
+        viewer_stop_timeout_s: Longest wait for the viewer to finish the file [s].
+        viewer_log_dir: Where the viewer's stdout/stderr go (default: a temporary directory,
+            kept until :meth:`stop`).
+        python: Interpreter of the viewer child (default: this one).
+    """
+
+    def __init__(self, robot: str, zenoh_config_path: Path | None, listen: Sequence[str],
+                 command_handler: Any | None = None, rrd_path: Path | None = None, *,
+                 description: Any | None = None, description_name: str | None = None,
+                 viewer_config_path: Path | None = None, viewer_user: str | None = None,
+                 viewer_password_file: Path | None = None,
+                 publisher_config: PublisherConfig | None = None,
+                 viewer_start_timeout_s: float = 90.0, viewer_stop_timeout_s: float = 60.0,
+                 viewer_log_dir: Path | None = None, python: str | None = None) -> None:
+        topic_key(robot, "state")  # validates the name
+        self.robot = robot
+        self.zenoh_config_path = zenoh_config_path
+        self.listen = list(listen)
+        self.command_handler = command_handler
+        self.rrd_path = Path(rrd_path) if rrd_path is not None else None
+        self.description = description
+        self.description_name = description_name or robot
+        self.viewer_config_path = viewer_config_path
+        self.viewer_user = viewer_user
+        self.viewer_password_file = viewer_password_file
+        self.publisher_config = publisher_config
+        self.viewer_start_timeout_s = viewer_start_timeout_s
+        self.viewer_stop_timeout_s = viewer_stop_timeout_s
+        self.viewer_log_dir = viewer_log_dir
+        self.python = python or sys.executable
+        self.session: zenoh.Session | None = None
+        self.publisher: TelemetryPublisher | None = None
+        self.commands: Any | None = None
+        self.viewer: subprocess.Popen[bytes] | None = None
+        self._tmp: tempfile.TemporaryDirectory[str] | None = None
+        self._viewer_out: Path | None = None
+        self._viewer_err: Path | None = None
+        self._viewer_summary: dict[str, Any] | None = None
+        self._viewer_exit: int | None = None
+        self._viewer_killed = False
+        self._not_running = 0
+        self._started = False
+        self._stopped = False
+
+    # ------------------------------------------------------------------ lifetime
+
+    def start(self) -> None:
+        """Open the session, start the publisher, the command server and the viewer child.
+
+        Raises:
+            RobotLinkError: the session cannot open, or the viewer exits or does not
+                subscribe within ``viewer_start_timeout_s`` (everything started is stopped).
+            ZenohConfigError: a bad configuration file or endpoint.
+        """
+        if self._started:
+            raise RobotLinkError("RobotLink: already started")
+        self._started = True
+        conf = load_config(self.zenoh_config_path, listen=self.listen or None)
+        try:
+            self.session = zenoh.open(conf)
+        except zenoh.ZError as exc:
+            raise RobotLinkError(f"zenoh session: cannot open with listen {self.listen}: "
+                                 f"{exc} (is the port taken?)") from exc
+        try:
+            cfg = self.publisher_config or PublisherConfig()
+            if cfg.dims is None:
+                desc = self._desc()
+                n = int(desc.n_joints)
+                cfg = PublisherConfig(queue_length=cfg.queue_length,
+                                      event_queue_length=cfg.event_queue_length,
+                                      topics=cfg.topics, meta_period_s=cfg.meta_period_s,
+                                      dims=(7 + n, 6 + n, n), wake_timeout_s=cfg.wake_timeout_s)
+            self.publisher = TelemetryPublisher(self.session, self.robot, cfg)
+            self.publisher.start()
+            if self.command_handler is not None:
+                from tools.operator.server import CommandServer
+
+                self.commands = CommandServer(self.session, self.robot, self.command_handler)
+                self.commands.start()
+            if self.rrd_path is not None:
+                self._start_viewer()
+        except BaseException:
+            self.stop()
+            raise
+
+    def stop(self) -> dict[str, Any]:
+        """Stop everything (idempotent; never raises); returns :meth:`stats`.
+
+        Order: command server, publisher (drains and sends the final ``meta``), the viewer
+        (waits until it has written the recording and exited; SIGTERM, then SIGKILL of its
+        process group after ``viewer_stop_timeout_s``), the session.
+        """
+        if self._stopped or not self._started:
+            return self.stats()
+        self._stopped = True
+        if self.commands is not None:
+            try:
+                self.commands.stop()
+            except Exception:
+                log.exception("command server stop")
+        if self.publisher is not None:
+            try:
+                if not self.publisher.stop(timeout_s=5.0):
+                    log.error("telemetry publisher did not stop within 5 s")
+            except Exception:
+                log.exception("telemetry publisher stop")
+        if self.viewer is not None:
+            self._stop_viewer()
+        if self.session is not None:
+            try:
+                self.session.close()
+            except zenoh.ZError as exc:
+                log.warning("zenoh session close: %s", exc)
+        if self._tmp is not None:
+            self._tmp.cleanup()
+            self._tmp = None
+        return self.stats()
+
+    def __enter__(self) -> RobotLink:
+        self.start()
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.stop()
+
+    # ------------------------------------------------------------------ control loop
+
+    def publish(self, snapshot: TelemetrySnapshot, *, copy: bool = False) -> None:
+        """Enqueue this tick's snapshot (never blocks, never raises on a stopped link).
+
+        Args:
+            snapshot: The tick's snapshot; ownership passes to the link (``copy=False``): do
+                not mutate it afterwards (:func:`snapshot_from_loop` builds a fresh one).
+            copy: Copy the arrays first (≈ 10 µs) when the caller reuses its buffers.
+        """
+        pub = self.publisher
+        if pub is None or self._stopped:
+            self._not_running += 1
+            return
+        pub.enqueue(snapshot, copy=copy)
+
+    # ------------------------------------------------------------------ report
+
+    def stats(self) -> dict[str, Any]:
+        """Counters: publisher, commands, viewer (pid, running, exit code, its summary)."""
+        out: dict[str, Any] = {"robot": self.robot, "started": self._started,
+                               "stopped": self._stopped,
+                               "published_while_not_running": self._not_running}
+        if self.publisher is not None:
+            out["publisher"] = dict(self.publisher.stats().__dict__)
+        if self.commands is not None:
+            out["commands"] = {"served": self.commands.served,
+                               "refused": self.commands.refused}
+        if self.viewer is not None:
+            out["viewer"] = {"pid": self.viewer.pid, "running": self.viewer.poll() is None,
+                             "exit_code": self._viewer_exit, "killed": self._viewer_killed,
+                             "rrd": str(self.rrd_path), "summary": self._viewer_summary}
+        return out
+
+    # ------------------------------------------------------------------ viewer child
+
+    def _desc(self) -> Any:
+        if self.description is None:
+            from hal.description import load_description
+
+            self.description = load_description(self.description_name)
+        return self.description
+
+    def viewer_endpoint(self) -> str:
+        """The endpoint the viewer connects to: the first listen endpoint, on loopback."""
+        endpoints: list[str] = list(self.listen)
+        if not endpoints:
+            conf = load_config(self.zenoh_config_path)
+            endpoints = json.loads(conf.get_json("listen/endpoints"))
+            if isinstance(endpoints, dict):  # per-mode form {router: [...], peer: [...]}
+                endpoints = [e for v in endpoints.values() for e in v]
+        if not endpoints:
+            raise RobotLinkError("viewer: the robot listens nowhere (give listen endpoints)")
+        ep = str(endpoints[0])
+        proto, _, addr = ep.partition("/")
+        host, _, port = addr.rpartition(":")
+        if host in ("0.0.0.0", "[::]", "::"):
+            host = "127.0.0.1"
+        if not port.isdigit() or port == "0":
+            raise RobotLinkError(f"viewer: listen endpoint {ep!r} has no fixed port")
+        return f"{proto}/{host}:{port}"
+
+    def viewer_command(self) -> list[str]:
+        """Command line of the viewer child."""
+        assert self.rrd_path is not None
+        cmd = [self.python, "-m", "tools.viewer", "--robot", self.robot,
+               "--description", self.description_name, "--connect", self.viewer_endpoint(),
+               "--rrd", str(self.rrd_path), "--until-final",
+               "--idle-timeout", str(max(30.0, self.viewer_stop_timeout_s))]
+        if self.viewer_config_path is not None:
+            cmd += ["--config", str(self.viewer_config_path)]
+        if self.viewer_user is not None:
+            cmd += ["--user", self.viewer_user]
+        if self.viewer_password_file is not None:
+            cmd += ["--password-file", str(self.viewer_password_file)]
+        return cmd
+
+    def _start_viewer(self) -> None:
+        assert self.rrd_path is not None and self.session is not None
+        self.rrd_path.parent.mkdir(parents=True, exist_ok=True)
+        if self.viewer_log_dir is None:
+            self._tmp = tempfile.TemporaryDirectory(prefix="prong-viewer-")
+            log_dir = Path(self._tmp.name)
+        else:
+            log_dir = Path(self.viewer_log_dir)
+            log_dir.mkdir(parents=True, exist_ok=True)
+        self._viewer_out, self._viewer_err = log_dir / "viewer.out", log_dir / "viewer.err"
+        cmd = self.viewer_command()
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO), env.get("PYTHONPATH"))
+                                            if p)
+        with open(self._viewer_out, "wb") as out, open(self._viewer_err, "wb") as err:
+            self.viewer = subprocess.Popen(cmd, cwd=REPO, env=env, stdin=subprocess.DEVNULL,
+                                           stdout=out, stderr=err, start_new_session=True)
+        log.info("viewer pid %d -> %s", self.viewer.pid, self.rrd_path)
+        probe = self.session.declare_publisher(topic_key(self.robot, "state"))
+        try:
+            deadline = time.monotonic() + self.viewer_start_timeout_s
+            while not probe.matching_status.matching:
+                if self.viewer.poll() is not None:
+                    raise RobotLinkError(
+                        f"viewer exited with code {self.viewer.returncode} before it "
+                        f"subscribed: {self._viewer_stderr_tail()}")
+                if time.monotonic() > deadline:
+                    raise RobotLinkError(
+                        f"viewer did not subscribe within {self.viewer_start_timeout_s:.0f} s "
+                        f"({' '.join(cmd)}): {self._viewer_stderr_tail()}")
+                time.sleep(0.02)
+        finally:
+            probe.undeclare()
+
+    def _viewer_stderr_tail(self, n: int = 2000) -> str:
+        try:
+            return (self._viewer_err.read_text(errors="replace")[-n:]
+                    if self._viewer_err else "")
+        except OSError:
+            return "(no log)"
+
+    def _stop_viewer(self) -> None:
+        v = self.viewer
+        assert v is not None
+        try:
+            v.wait(timeout=self.viewer_stop_timeout_s)
+        except subprocess.TimeoutExpired:
+            log.error("viewer did not finish within %.0f s: stopping it",
+                      self.viewer_stop_timeout_s)
+            self._viewer_killed = True
+            for sig, wait_s in ((signal.SIGTERM, 15.0), (signal.SIGKILL, 10.0)):
+                try:
+                    os.killpg(v.pid, sig)
+                except ProcessLookupError:
+                    break
+                try:
+                    v.wait(timeout=wait_s)
+                    break
+                except subprocess.TimeoutExpired:
+                    continue
+        self._viewer_exit = v.poll()
+        try:  # the group leader is gone: nothing of its group may outlive it
+            os.killpg(v.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        if self._viewer_exit not in (0, None):
+            log.error("viewer exited with code %s: %s", self._viewer_exit,
+                      self._viewer_stderr_tail())
+        try:
+            text = self._viewer_out.read_text() if self._viewer_out else ""
+            lines = [ln for ln in text.splitlines() if ln.startswith("{")]
+            self._viewer_summary = json.loads(lines[-1]) if lines else None
+        except (OSError, ValueError) as exc:
+            log.warning("viewer summary unreadable: %s", exc)
+
+
+# ---------------------------------------------------------------------- snapshot mapping
+
+
+def _vec(name: str, x: npt.ArrayLike, n: int | None = None) -> npt.NDArray[np.float64]:
+    a = np.array(x, dtype=np.float64)  # always a fresh copy
+    if a.ndim != 1 or (n is not None and a.shape[0] != n):
+        raise ValueError(f"{name}: expected a vector" + (f" of {n}" if n is not None else "")
+                         + f", got shape {a.shape}")
+    return a
+
+
+def snapshot_from_loop(
+    *, tick: int, time_s: float, phase: str, q: npt.ArrayLike, v: npt.ArrayLike,
+    tau_cmd_Nm: npt.ArrayLike, tau_meas_Nm: npt.ArrayLike, temperature_C: npt.ArrayLike,
+    contact_forces_N: Mapping[str, npt.ArrayLike] | None = None,
+    contact_state: Mapping[str, bool] | None = None,
+    contact_threshold_N: float = CONTACT_THRESHOLD_N,
+    task_errors: Mapping[str, npt.ArrayLike] | None = None,
+    stage_times_s: Mapping[str, float] | None = None, deadline_misses: int = 0,
+    can_counters: Mapping[str, Any] | None = None,
+    bus_load: Mapping[str, float] | None = None,
+    suf_N: float | None = None, suf_age_s: float = math.inf,
+    suf_direction: npt.ArrayLike | None = None,
+    suf_thresholds_N: Mapping[str, float] | None = None,
+    rfp: Rfp | tuple[npt.ArrayLike, npt.ArrayLike, int] | None = None,
+    events: Iterable[SafetyEvent | tuple[str, str] | tuple[str, str, str]] = (),
+) -> TelemetrySnapshot:
+    """Build one tick's snapshot from the controller's data (fresh float64 copies).
+
+    Field mapping (``run_robot`` with the WBC; names of the wbc/hal objects in brackets):
+
+    - ``tick``, ``time_s``: the loop's tick and controller time [s] (``after_tick`` args).
+    - ``phase``: phase name (``trial.phases.phase.value``).
+    - ``q``, ``v``: pinocchio free-flyer configuration and velocity of the estimate
+      (``trial.last_q``, ``trial.last_v``; base position world [m], quaternion x y z w,
+      joints [rad]; v base-local [m/s, rad/s], joints [rad/s]).
+    - ``tau_cmd_Nm``: commanded torques (``trial.last.tau_Nm``) [N·m];
+      ``tau_meas_Nm``, ``temperature_C``: from the driver's ``JointState.tau`` and
+      ``.temperature_C`` (pinocchio joint order).
+    - ``contact_forces_N``: {foot or prong name: world force [N]} (``trial.last.forces_N``
+      mapped to names); ``contact_state`` defaults to ``f_z > contact_threshold_N``.
+    - ``task_errors``: {task: error vector} of the WBC levels.
+    - ``stage_times_s``: :func:`stage_times_from` (``loop.timer``) [s].
+    - ``deadline_misses``: ``loop.stats.overruns`` (cumulative).
+    - ``can_counters``: :func:`can_counters_from` (``driver.counters.as_dict()``);
+      ``bus_load``: ``driver.bus_load()`` (fraction of bit rate per bus).
+    - ``suf_N``, ``suf_age_s``, ``suf_direction``, ``suf_thresholds_N``: the SUF worker's
+      latest value [N], its age [s], worst direction (unit, world) and thresholds [N];
+      ``None`` → NaN (no SUF yet).
+    - ``rfp``: :class:`~tools.telemetry.schema.Rfp` or ``(vertices_N, faces, revision)``;
+      increase the revision when recomputed (published on change only).
+    - ``events``: :class:`SafetyEvent` or ``(severity, text[, source])`` raised this tick.
+
+    Raises:
+        ValueError: a field has the wrong shape or an unknown severity (message names it).
+    """
+    q_a, v_a = _vec("q", q), _vec("v", v)
+    tau_c = _vec("tau_cmd_Nm", tau_cmd_Nm)
+    n = tau_c.shape[0]
+    forces = {str(k): _vec(f"contact_forces_N[{k!r}]", f, 3)
+              for k, f in (contact_forces_N or {}).items()}
+    state = ({str(k): bool(s) for k, s in contact_state.items()} if contact_state is not None
+             else {k: bool(f[2] > contact_threshold_N) for k, f in forces.items()})
+    evs: list[SafetyEvent] = []
+    for e in events:
+        ev = e if isinstance(e, SafetyEvent) else SafetyEvent(*e)
+        if ev.severity not in SEVERITIES:
+            raise ValueError(f"events: severity {ev.severity!r} not in {SEVERITIES}")
+        evs.append(ev)
+    rfp_obj: Rfp | None
+    if rfp is None or isinstance(rfp, Rfp):
+        rfp_obj = rfp
+    else:
+        vtx, faces, rev = rfp
+        rfp_obj = Rfp(np.array(vtx, dtype=np.float64).reshape(-1, 3),
+                      np.array(faces, dtype=np.int32).reshape(-1, 3), int(rev))
+    return TelemetrySnapshot(
+        time_s=float(time_s), tick=int(tick), phase=str(phase), q=q_a, v=v_a, tau_cmd_Nm=tau_c,
+        tau_meas_Nm=_vec("tau_meas_Nm", tau_meas_Nm, n),
+        temperature_C=_vec("temperature_C", temperature_C, n),
+        contact_forces_N=forces, contact_state=state,
+        task_errors={str(k): _vec(f"task_errors[{k!r}]", np.ravel(e))
+                     for k, e in (task_errors or {}).items()},
+        stage_times_s={str(k): float(x) for k, x in (stage_times_s or {}).items()},
+        deadline_misses=int(deadline_misses),
+        can_counters=can_counters_from(can_counters or {}),
+        bus_load={str(k): float(x) for k, x in (bus_load or {}).items()},
+        suf_N=math.nan if suf_N is None else float(suf_N), suf_age_s=float(suf_age_s),
+        suf_direction=(np.zeros(3) if suf_direction is None
+                       else _vec("suf_direction", suf_direction, 3)),
+        suf_thresholds_N={str(k): float(x) for k, x in (suf_thresholds_N or {}).items()},
+        rfp=rfp_obj, events=evs,
+    )
+
+
+def can_counters_from(counters: Mapping[str, Any]) -> dict[str, int]:
+    """Flatten CAN counters to {name: int}: ints kept, arrays and per-bus dicts summed.
+
+    ``driver.counters.as_dict()`` gives e.g. ``bus_recoveries: {bus: n}``; the ``can``
+    topic carries one integer per name (per-bus values become ``name/bus``).
+    """
+    out: dict[str, int] = {}
+    for name, val in counters.items():
+        if isinstance(val, Mapping):
+            for bus, x in val.items():
+                out[f"{name}/{bus}"] = int(x)
+        elif isinstance(val, np.ndarray):
+            out[str(name)] = int(val.sum())
+        elif isinstance(val, bool | int | np.integer):
+            out[str(name)] = int(val)
+        elif isinstance(val, float | np.floating) and math.isfinite(val):
+            out[str(name)] = int(val)
+    return out
+
+
+def stage_times_from(timer: Any, stages: Iterable[str] | None = None) -> dict[str, float]:
+    """Stage durations [s] of the last committed tick of a stage timer (``.last(stage)``).
+
+    With ``wbc.loop.StageTimer`` inside ``after_tick`` this is the *previous* tick (the
+    current one is committed after ``after_tick`` returns).
+    """
+    names = tuple(stages) if stages is not None else tuple(timer.stages)
+    return {s: float(timer.last(s)) for s in names}
+
+
+__all__ = ["CONTACT_THRESHOLD_N", "RobotLink", "RobotLinkError", "can_counters_from",
+           "snapshot_from_loop", "stage_times_from"]

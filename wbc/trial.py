@@ -134,8 +134,6 @@ class WbcTrial:
             ok, _ = ph.request(step.request, t)
             if not ok:
                 self.script.insert(0, step)  # retry next tick (e.g. still blending)
-            if not self.script:
-                self._finish(t)
 
     def _finish(self, t: float) -> None:
         log.info("trial finished at t = %.2f s", t)
@@ -169,7 +167,7 @@ class WbcTrial:
             self.phases._event(t_s, "fault", self.fault)
             return JointCommand.damping(n)
         self.last = out
-        self.last_q, self.last_v = est.q, est.v
+        self.last_q, self.last_v = est.q.copy(), est.v.copy()
         ratio = np.abs(out.tau_Nm) / self.tau_max
         self.max_tau_ratio = max(self.max_tau_ratio, float(ratio.max()))
         np.maximum(self.max_tau_cmd, np.abs(out.tau_Nm), out=self.max_tau_cmd)

@@ -43,7 +43,14 @@ from hal.sim import conventions as conv
 from hal.sim.actuators import ActuatorBank, ActuatorBankOptions
 from hal.sim.faults import FaultConfig, FrameFaultInjector, ScheduledFaults, total_counts
 from hal.sim.imu import ImuModel, ImuNoiseConfig
-from hal.sim.model import SceneConfig, build_mujoco_model, contact_forces
+from hal.sim.model import (
+    SceneConfig,
+    build_mujoco_model,
+    contact_forces,
+    friction_cone_violation,
+    other_robot_contacts,
+)
+from hal.types import StatusBits
 
 log = logging.getLogger(__name__)
 
@@ -116,6 +123,8 @@ class BankConfig:
         actuator_options: Drive options (watchdog damping...).
         heartbeat_period_s: Period of unsolicited heartbeats [s].
         settle_s: The summary's base-height range counts from this sim time on [s].
+        check_contacts: After every period, check every robot contact against its friction
+            cone and count contacts of links other than the feet and prongs.
         faults: Fault injection (frame drops/delays/corruption, bus-off, device faults).
         seed: Seed of every random generator of the bank.
     """
@@ -132,6 +141,7 @@ class BankConfig:
     actuator_options: ActuatorBankOptions = field(default_factory=ActuatorBankOptions)
     heartbeat_period_s: float = 0.1
     settle_s: float = 1.0
+    check_contacts: bool = True
     faults: FaultConfig | None = None
     seed: int = 0
 
@@ -167,6 +177,9 @@ class BankCounters:
     lockstep_timeouts: int = 0
     late_periods: int = 0
     max_lateness_s: float = 0.0
+    cone_violations: int = 0
+    other_contacts: int = 0
+    saturated_periods: int = 0
 
     def as_dict(self) -> dict[str, float]:
         """JSON-able copy."""
@@ -209,6 +222,7 @@ class SimBank:
                                   for b, r in zip(self.buses, rngs, strict=True)}
             self.scheduled = ScheduledFaults(cfg.faults, desc.joint_names)
         self.fault_log: list[str] = []
+        self.other_contact_names: set[str] = set()
         self.n = desc.n_joints
         self._by_node = {(a.bus, a.node_id): a.joint_index for a in desc.can.actuators}
         self._bus_of = [""] * self.n
@@ -431,6 +445,19 @@ class SimBank:
             z = float(d.qpos[ix.qpos_slice.start + 2])
             self.min_base_height_m = min(self.min_base_height_m, z)
             self.max_base_height_m = max(self.max_base_height_m, z)
+        if self.config.check_contacts:
+            viol = friction_cone_violation(m, d, ix)
+            if viol:
+                self.counters.cone_violations += len(viol)
+                if self.counters.cone_violations <= 5:
+                    log.warning("sim bank: friction cone violated at t = %.3f s: %s", self.t_s,
+                                viol)
+            others = other_robot_contacts(m, d, ix)
+            if others:
+                self.counters.other_contacts += 1
+                self.other_contact_names.update(others)
+        if np.any(act.status & int(StatusBits.SATURATED)):
+            self.counters.saturated_periods += 1
         applied = np.abs(act.tau_applied)
         np.maximum(self.max_abs_tau_Nm, applied, out=self.max_abs_tau_Nm)
         self.max_abs_tau_ratio = max(self.max_abs_tau_ratio,
@@ -532,6 +559,7 @@ class SimBank:
             },
             "imu_suppressed": int(self.imu.suppressed),
             "faults": self.fault_log,
+            "other_contact_geoms": sorted(self.other_contact_names),
             "injected": (dataclasses.asdict(total_counts(list(self.injectors.values())))
                          if self.injectors else {}),
         }

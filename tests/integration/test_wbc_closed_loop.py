@@ -1,0 +1,144 @@
+"""Acceptance (wbc): the whole-body controller closed over CAN with the sim bank (lockstep).
+
+Real parts throughout: MuJoCo physics behind the CAN protocol on python-can virtual buses, the
+driver, the estimator, the phase logic and the five-level HQP. Ground truth is read from the
+sim only to check, never fed to the controller.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pytest
+
+from hal.driver import ActuatorDriver
+from hal.sim.bank import BankConfig, PushProfile, SimBank
+from hal.types import JointCommand
+from tests.integration.helpers import sim_bank_thread
+from wbc.loop import ControlLoop
+from wbc.phases import Phase
+from wbc.trial import ScriptStep, WbcTrial
+
+RATE_HZ = 400.0
+KNEES = ("LF_KFE", "LH_KFE", "RF_KFE", "RH_KFE")
+
+
+@dataclass
+class Run:
+    trial: WbcTrial
+    bank: SimBank
+    loop: ControlLoop
+    rows: list[dict[str, Any]] = field(default_factory=list)
+
+
+def run_trial(desc: Any, seconds: float, script: tuple[ScriptStep, ...] | None,
+              push: PushProfile | None = None) -> Run:
+    trial = WbcTrial(desc, RATE_HZ, script=script)
+    knees = [desc.joint_index(j) for j in KNEES]
+    with sim_bank_thread(desc, BankConfig(push=push)) as sim:
+        bank = sim.bank
+        drv = ActuatorDriver(desc, sim.driver_buses, silence_timeout_s=1.0)
+        rows: list[dict[str, Any]] = []
+        feet = bank.index.foot_contact_site_ids
+
+        def handler(tick: int, t: float, st: Any, imu: Any, timer: Any) -> JointCommand:
+            cmd = trial(tick, t, st, imu, timer)
+            rows.append({
+                "t": t, "phase": trial.phases.phase.value, "q": bank.q_pin(),
+                "feet_z": {f: float(bank.data.site_xpos[s][2]) for f, s in feet.items()},
+                "knee_tau": np.abs(bank.actuators.tau_measured[knees]).max(),
+                "push": float(np.linalg.norm(bank.push_force_N())),
+            })
+            return cmd
+
+        loop = ControlLoop(drv, handler, RATE_HZ, pacing="bus", receive_timeout_s=2.0)
+        drv.receive(timeout_s=1.0)
+        drv.send(JointCommand.damping(desc.n_joints))
+        drv.enable(timeout_s=2.0)
+        loop.run(seconds, trial.finished)
+        drv.send_stop()
+    return Run(trial, bank, loop, rows)
+
+
+def _common_checks(run: Run) -> None:
+    assert run.trial.fault is None, run.trial.fault
+    assert run.trial.max_tau_ratio <= 1.0 + 1e-6  # |τ| ≤ τ̄ at every tick
+    c = run.bank.counters
+    assert c.cone_violations == 0
+    assert c.other_contacts == 0, run.bank.other_contact_names
+    assert c.saturated_periods == 0
+
+
+@pytest.mark.slow
+def test_stand_10s_base_drift_below_5mm(anymal) -> None:
+    run = run_trial(anymal, 10.0, script=())
+    _common_checks(run)
+    q = np.array([r["q"][:3] for r in run.rows])
+    settled = q[int(1.0 * RATE_HZ):]
+    drift = np.linalg.norm(settled - settled[0], axis=1).max()
+    assert drift < 0.005, drift
+
+
+@pytest.mark.slow
+def test_full_prong_trial(anymal) -> None:
+    run = run_trial(anymal, 45.0, script=None)
+    _common_checks(run)
+    s = run.trial.summary()
+    reached = [p["phase"] for p in s["phases"]]
+    assert reached == ["STAND", "LOWER_TO_PRONGS", "ON_PRONGS", "FREE_FRONT_LEGS", "PLACE_FEET",
+                       "ON_PRONGS", "LEAN_FREE_LEFT_LEGS", "PLACE_FEET", "ON_PRONGS", "RISE",
+                       "STAND"]
+    assert s["trial_finished"]
+    r_foot = anymal.foot_radius_m
+    rows = run.rows
+
+    def held(phase: str, feet: tuple[str, ...]) -> float:
+        """Longest time [s] with all ``feet`` lifted ≥ 9 cm during ``phase``."""
+        best = cur = 0
+        for r in rows:
+            up = r["phase"] == phase and all(r["feet_z"][f] - r_foot >= 0.09 for f in feet)
+            cur = cur + 1 if up else 0
+            best = max(best, cur)
+        return best / RATE_HZ
+
+    assert held("FREE_FRONT_LEGS", ("LF_FOOT", "RF_FOOT")) >= 5.0
+    assert held("LEAN_FREE_LEFT_LEGS", ("LF_FOOT", "LH_FOOT")) >= 2.0
+    on_prongs = [r["q"][2] for r in rows if r["phase"] == Phase.ON_PRONGS.value]
+    prong_h = run.trial.phases.prong_height
+    assert abs(np.median(on_prongs) - prong_h) < 0.01
+    final = rows[-1]["q"]
+    assert abs(final[2] - run.trial.phases.stand_height) < 0.01
+
+
+def _push_peak_knee(run: Run, push: PushProfile) -> tuple[float, float]:
+    """Peak knee torque [N·m] and base displacement [m] during the push's hold."""
+    hold = [r for r in run.rows
+            if push.start_s + push.ramp_s <= r["t"] <= push.start_s + push.ramp_s + push.hold_s]
+    before = next(r for r in run.rows if r["t"] >= push.start_s - 0.01)["q"][:3]
+    disp = max(np.linalg.norm(r["q"][:3] - before) for r in hold)
+    return max(r["knee_tau"] for r in hold), float(disp)
+
+
+@pytest.mark.slow
+def test_push_rejected_standing_and_on_prongs_knee_torque_lower_on_prongs(anymal) -> None:
+    stand_push = PushProfile(force_N=(30.0, 0.0, 0.0), start_s=1.0, ramp_s=1.0, hold_s=5.0)
+    stand = run_trial(anymal, stand_push.end_s + 1.0, script=(), push=stand_push)
+    _common_checks(stand)
+    prong_push = PushProfile(force_N=(30.0, 0.0, 0.0), start_s=7.0, ramp_s=1.0, hold_s=5.0)
+    prongs = run_trial(anymal, prong_push.end_s + 1.0,
+                       script=(ScriptStep(Phase.STAND, 1.0, "lower"),), push=prong_push)
+    _common_checks(prongs)
+    assert prongs.trial.phases.phase is Phase.ON_PRONGS
+    assert [r["phase"] for r in stand.rows][-1] == "STAND"
+    knee_stand, disp_stand = _push_peak_knee(stand, stand_push)
+    knee_prongs, disp_prongs = _push_peak_knee(prongs, prong_push)
+    print(f"push 30 N: peak knee torque standing {knee_stand:.1f} N·m, on prongs "
+          f"{knee_prongs:.1f} N·m; base displacement {disp_stand * 1e3:.1f} / "
+          f"{disp_prongs * 1e3:.1f} mm")
+    assert disp_stand < 0.03 and disp_prongs < 0.03  # rejected: the robot holds its pose
+    assert knee_prongs < knee_stand
+    # after the release the base returns
+    end_stand = stand.rows[-1]["q"][:3]
+    assert np.linalg.norm(end_stand - stand.rows[int(0.9 * RATE_HZ)]["q"][:3]) < 0.01

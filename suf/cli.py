@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from suf.blas import limit_blas_threads
 from suf.case import load_case
 from suf.errors import SufInputError
 from suf.methods import METHODS, make_solver
@@ -87,8 +88,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the CLI; returns the exit code."""
+    """Run the CLI; returns the exit code (OpenBLAS limited to one thread, see suf.blas)."""
     args = build_parser().parse_args(argv)
+    limit_blas_threads(1)
     try:
         return int(args.func(args))
     except SufInputError as exc:

@@ -1,4 +1,8 @@
-"""Fibonacci-sphere and single-direction SUF (ray LPs ``max f s.t. F = f·d̂``)."""
+"""Fibonacci-sphere and single-direction SUF (ray LPs ``max f s.t. F = f·d̂``).
+
+Both solve their ray LPs with :class:`suf.dense_lp.RayLP` (DAQP, warm-started along the
+spiral and across configurations, every answer certified, HiGHS as the fallback).
+"""
 
 from __future__ import annotations
 
@@ -8,7 +12,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial import ConvexHull, QhullError
 
-from suf.lp import SupportLP
+from suf.dense_lp import RayLP
 from suf.problem import SufProblem
 from suf.result import Polytope, SufResult
 
@@ -51,22 +55,20 @@ class FibonacciSolver:
 
     def __init__(self, n_directions: int = 1024) -> None:
         self.directions = _local_order(fibonacci_sphere(n_directions))
-        self.lp = SupportLP(ray=True)
+        self.lp = RayLP()
 
     def solve(self, prob: SufProblem) -> SufResult:
         """Fibonacci SUF [N] (≤ exact); ``polytope`` holds the inner approximation."""
         t0 = time.perf_counter()
         lp = self.lp
         lp.load(prob)
-        n0 = lp.lp_count
+        n0, fb0 = lp.lp_count, lp.fallbacks
         dirs = self.directions
-        f = np.empty(dirs.shape[0])
-        for k, d in enumerate(dirs):
-            out = lp.ray(d)
-            if out.status == "infeasible" or out.value < 0.0:
-                return SufResult(0.0, d.copy(), "fibonacci", "infeasible",
-                                 (time.perf_counter() - t0) * 1e3, lp.lp_count - n0)
-            f[k] = out.value
+        f, feasible = lp.rays(dirs)
+        if not feasible or f.min() < 0.0:
+            k = f.shape[0] if not feasible else int(np.argmin(f))
+            return SufResult(0.0, dirs[min(k, dirs.shape[0] - 1)].copy(), "fibonacci",
+                             "infeasible", (time.perf_counter() - t0) * 1e3, lp.lp_count - n0)
         pts = dirs * f[:, None]
         try:
             hull = ConvexHull(pts)
@@ -81,7 +83,7 @@ class FibonacciSolver:
         return SufResult(suf, hull.equations[i, :3].copy(), "fibonacci",
                          "optimal" if suf > 0 else "degenerate",
                          (time.perf_counter() - t0) * 1e3, lp.lp_count - n0, poly,
-                         {"ray_min_N": float(f.min())})
+                         {"ray_min_N": float(f.min()), "highs_fallbacks": lp.fallbacks - fb0})
 
 
 class SingleSolver:
@@ -96,7 +98,7 @@ class SingleSolver:
         if d.shape != (3,) or not np.linalg.norm(d) > 0:
             raise ValueError("direction: expected a non-zero 3-vector")
         self.direction = d / np.linalg.norm(d)
-        self.lp = SupportLP(ray=True)
+        self.lp = RayLP()
 
     def solve(self, prob: SufProblem) -> SufResult:
         """Largest rejectable force [N] along the direction (≥ the exact SUF)."""
@@ -106,4 +108,5 @@ class SingleSolver:
         ok = out.status == "optimal" and out.value >= 0.0
         return SufResult(out.value if ok else 0.0, self.direction.copy(), "single",
                          "optimal" if ok else "infeasible",
-                         (time.perf_counter() - t0) * 1e3, 1)
+                         (time.perf_counter() - t0) * 1e3, 1,
+                         info={"certified": out.certified})

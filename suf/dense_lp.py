@@ -1,0 +1,224 @@
+"""Ray LPs of the RFP with DAQP (a dense active-set solver), each answer certified.
+
+The ray LP for a unit direction ``d̂`` is, in ``x = (f, λ)`` (f [N], λ [N], world)::
+
+    max f   s.t.   (H d̂) f + G λ = g                  (6 base rows)
+                   (A_F d̂) f + A_λ λ ≤ b               (friction and torque rows)
+                   f ≤ force_bound_N / ‖d̂‖∞           (the box |F_i| ≤ bound along the ray)
+
+Only the first column of the constraint matrix depends on ``d̂``; the rest is loaded once per
+configuration. DAQP solves the LP through proximal-point iterations of its dual active-set QP
+method (``H = 0``, automatic proximal regularisation) in about 10-20 µs here, against about
+40 µs of fixed overhead per ``run()`` for HiGHS. Consecutive rays start from the previous ray's
+active set (DAQP ``sense = 1``), which halves the iterations along the Fibonacci spiral.
+
+Exactness: DAQP stops on its own tolerances, so every answer is checked with an LP optimality
+certificate from its primal ``x`` and multipliers ``y`` (``min cᵀx``, ``c = −e_f``): primal
+feasibility, stationarity ``c + Aᵀy = 0``, the multipliers' signs, and a zero duality gap,
+each to :data:`CERT_TOL` relative. A ray that fails (or that DAQP does not solve) is re-solved
+with HiGHS (:class:`suf.lp.SupportLP`); ``fallbacks`` counts them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import daqp
+import numpy as np
+import numpy.typing as npt
+
+from suf.lp import SupportLP
+from suf.problem import SufProblem
+
+FloatArray = npt.NDArray[np.float64]
+
+#: Relative tolerance of the optimality certificate (scaled by max(1, |row data|)).
+CERT_TOL = 1e-9
+
+_EQ = 5        # DAQP sense: equality
+_ACTIVE = 1    # DAQP sense: inequality in the initial working set
+_INF = 1e30
+
+
+@dataclass
+class RayOutcome:
+    """One ray LP.
+
+    Attributes:
+        status: "optimal" or "infeasible" (no (F, λ) with F on the ray, not even F = 0).
+        value: the largest f [N] with f·d̂ in the RFP (negative: the origin is outside).
+        lam: (m,) contact forces at the optimum, world [N].
+        certified: True if the DAQP answer passed the certificate (else HiGHS answered).
+    """
+
+    status: str
+    value: float
+    lam: FloatArray
+    certified: bool
+
+
+class RayLP:
+    """Certified ray LPs ``max f, f·d̂ ∈ RFP`` on one configuration at a time (DAQP, dense).
+
+    Args:
+        warm_start: start each LP from the previous LP's active set (across rays and across
+            configurations of the same size).
+    """
+
+    def __init__(self, warm_start: bool = True) -> None:
+        self.warm_start = warm_start
+        self.fallbacks = 0
+        self.lp_count = 0
+        self._fallback_lp: SupportLP | None = None
+        self._shape: tuple[int, int] = (0, 0)
+        self._sense = np.zeros(0, dtype=np.int32)
+
+    # ------------------------------------------------------------------------------------
+    def load(self, prob: SufProblem) -> None:
+        """Load the constraints of ``prob`` (column 0, the ray column, is set per ray)."""
+        m = prob.n_lambda
+        p = prob.n_rows
+        nr = 6 + p + 1
+        A = np.zeros((nr, 1 + m))
+        A[:6, 1:] = prob.G
+        A[6:6 + p, 1:] = prob.A_lam
+        A[-1, 0] = 1.0
+        self._A = A
+        self._C = np.vstack([prob.H, prob.A_F])          # (6 + p, 3): column 0 = C d̂
+        self._bu = np.concatenate([prob.g, prob.b, [prob.force_bound_N]])
+        self._bl = np.concatenate([prob.g, np.full(p, -_INF), [-_INF]])
+        self._scale = 1.0 + np.abs(np.hstack([self._C, A[:-1, 1:]])).max(axis=1)
+        self._scale = np.append(self._scale * (1.0 + np.abs(self._bu[:-1])), 1.0)
+        if (nr, m) != self._shape or not self.warm_start:
+            self._sense = np.zeros(nr, dtype=np.int32)
+            self._sense[:6] = _EQ
+        self._shape = (nr, m)
+        self._H = np.zeros((1 + m, 1 + m))
+        self._c = np.zeros(1 + m)
+        self._c[0] = -1.0
+        self._bound = prob.force_bound_N
+        self._prob = prob
+
+    def _column(self, d: FloatArray) -> FloatArray:
+        col = np.empty(self._A.shape[0])
+        col[:-1] = self._C @ d
+        col[-1] = float(np.abs(d).max())
+        return col
+
+    def ray(self, direction: FloatArray) -> RayOutcome:
+        """Solve the ray LP along ``direction`` (world, need not be unit; value per unit)."""
+        d = np.asarray(direction, dtype=float)
+        d = d / np.linalg.norm(d)
+        return self._solve(d, self._column(d))
+
+    def _solve(self, d: FloatArray, col: FloatArray) -> RayOutcome:
+        A = self._A
+        A[:, 0] = col
+        self.lp_count += 1
+        x, _, flag, info = daqp.solve(self._H, self._c, A, self._bu, self._bl, self._sense)
+        if flag == 1:
+            y = np.asarray(info["lam"])
+            if self._certified(A, x, y):
+                if self.warm_start:
+                    s = self._sense
+                    s[6:] = 0
+                    s[6:][y[6:] != 0.0] = _ACTIVE
+                return RayOutcome("optimal", float(x[0]), np.asarray(x[1:]).copy(), True)
+        # Reset the working set: the last one did not lead to a certified optimum.
+        self._sense[6:] = 0
+        return self._highs(d)
+
+    def _certified(self, A: FloatArray, x: FloatArray, y: FloatArray) -> bool:
+        tol = CERT_TOL
+        r = A @ x
+        sc = self._scale
+        if np.any(r - self._bu > tol * sc) or np.any(self._bl - r > tol * sc):
+            return False
+        # min cᵀx: c + Aᵀ y = 0 with y ≥ 0 on rows at the upper bound, ≤ 0 at the lower.
+        if np.abs(self._c + A.T @ y).max() > tol * (1.0 + np.abs(y).max()):
+            return False
+        ineq = y[6:]
+        up = ineq > 0.0
+        lo = ineq < 0.0
+        bu = self._bu[6:]
+        if np.any(lo & (self._bl[6:] <= -_INF)):
+            return False
+        dual = -(y[:6] @ self._bu[:6]) - ineq[up] @ bu[up] - ineq[lo] @ self._bl[6:][lo]
+        return bool(abs(-x[0] - dual) <= tol * max(1.0, abs(x[0])) * (1.0 + np.abs(y).max()))
+
+    def _highs(self, d: FloatArray) -> RayOutcome:
+        self.fallbacks += 1
+        if self._fallback_lp is None:
+            self._fallback_lp = SupportLP(ray=True)
+        lp = self._fallback_lp
+        lp.load(self._prob)
+        out = lp.ray(d)
+        if out.status != "optimal":
+            return RayOutcome("infeasible", -np.inf, out.lam, False)
+        return RayOutcome("optimal", out.value, out.lam, False)
+
+    def rays(self, directions: FloatArray) -> tuple[FloatArray, bool]:
+        """Ray lengths [N] along each row of ``directions`` (unit); stops at an infeasible ray.
+
+        The certificate is checked for all rays at once after the DAQP loop; rays that fail
+        are re-solved with HiGHS.
+
+        Returns:
+            (values, feasible): ``values[k]`` is the ray LP value along ``directions[k]``;
+            ``feasible`` is False if some ray LP is infeasible (then values are incomplete).
+        """
+        A = self._A
+        n = directions.shape[0]
+        nr = A.shape[0]
+        cols = np.empty((n, nr))
+        cols[:, :-1] = directions @ self._C.T
+        cols[:, -1] = np.abs(directions).max(axis=1)
+        X = np.zeros((n, A.shape[1]))
+        Y = np.zeros((n, nr))
+        ok = np.zeros(n, dtype=bool)
+        H, c, bu, bl, sense = self._H, self._c, self._bu, self._bl, self._sense
+        warm = self.warm_start
+        for k in range(n):
+            A[:, 0] = cols[k]
+            x, _, flag, info = daqp.solve(H, c, A, bu, bl, sense)
+            if flag == 1:
+                X[k] = x
+                y = info["lam"]
+                Y[k] = y
+                ok[k] = True
+                if warm:
+                    sense[6:] = 0
+                    sense[6:][y[6:] != 0.0] = _ACTIVE
+            else:
+                sense[6:] = 0
+        self.lp_count += n
+        ok &= self._certified_many(cols, X, Y)
+        out = X[:, 0].copy()
+        for k in np.flatnonzero(~ok):
+            r = self._highs(directions[k])
+            if r.status != "optimal":
+                return out[:k], False
+            out[k] = r.value
+        return out, True
+
+    def _certified_many(self, cols: FloatArray, X: FloatArray, Y: FloatArray
+                        ) -> npt.NDArray[np.bool_]:
+        """The certificate of :meth:`_certified` for many rays at once (rows of X, Y)."""
+        tol = CERT_TOL
+        rest = self._A[:, 1:]
+        r = X[:, 1:] @ rest.T + cols * X[:, :1]
+        sc = self._scale
+        ok = np.all(r - self._bu <= tol * sc, axis=1) & np.all(self._bl - r <= tol * sc, axis=1)
+        ymax = 1.0 + np.abs(Y).max(axis=1)
+        stat0 = np.abs(np.einsum("ij,ij->i", cols, Y) - 1.0)
+        stat = np.maximum(stat0, np.abs(Y @ rest).max(axis=1))
+        ok &= stat <= tol * ymax
+        ineq = Y[:, 6:]
+        up = np.maximum(ineq, 0.0)
+        lo = np.minimum(ineq, 0.0)
+        free_lo = self._bl[6:] <= -_INF
+        ok &= ~np.any((lo < 0.0) & free_lo, axis=1)
+        bl = np.where(free_lo, 0.0, self._bl[6:])
+        dual = -(Y[:, :6] @ self._bu[:6]) - up @ self._bu[6:] - lo @ bl
+        ok &= np.abs(-X[:, 0] - dual) <= tol * np.maximum(1.0, np.abs(X[:, 0])) * ymax
+        return ok

@@ -106,16 +106,52 @@ def _status(sol: clarabel.DefaultSolution) -> str:
 
 
 class _ConicBase:
-    """Shared driver: build (A, b, cones) for a problem, solve, read ρ and the worst u."""
+    """Shared driver: build (A, b, cones) for a problem, solve, read ρ and the worst u.
+
+    Working set (exact constraint generation): the conic program is first solved on the
+    ``n_work`` rows with the smallest normalised slack ``b_i`` at the least-squares λ0 (the
+    rows that bind at the optimum were always among them on the bench), then every other row
+    is checked at that solution (:meth:`_violated`); violated rows join the working set and the
+    program is solved again. A relaxation whose optimum satisfies all rows is optimal for the
+    full program, so the result equals the full solve (to the solver's tolerance). One Clarabel
+    solver is kept per program size and reused with ``update(A=, b=)`` (same sparsity pattern:
+    the pattern depends only on the number of rows and the null-space dimension).
+
+    Args:
+        min_working_rows: smallest working set; the default is max(24, 2 k + 4) rows, k the
+            null-space dimension. ``0`` disables the working set (all rows at once).
+    """
 
     method = ""
 
-    def __init__(self) -> None:
+    def __init__(self, min_working_rows: int = 24) -> None:
         self.settings = _settings()
+        self.min_working_rows = int(min_working_rows)
+        self._solvers: dict[tuple[int, int], clarabel.DefaultSolver] = {}
 
     def _assemble(self, rows: RobustRows, bound: float
                   ) -> tuple[sp.csc_matrix, FloatArray, list[object], int]:
         raise NotImplementedError
+
+    def _violated(self, rows: RobustRows, x: FloatArray) -> npt.NDArray[np.bool_]:
+        raise NotImplementedError
+
+    def _solve_rows(self, rows: RobustRows, bound: float) -> clarabel.DefaultSolution:
+        A, b, cones, n = self._assemble(rows, bound)
+        key = (rows.b.shape[0], rows.a_z.shape[1])
+        solver = self._solvers.get(key)
+        if solver is not None:
+            try:
+                solver.update(A=A, b=b)
+            except Exception:  # noqa: BLE001 - a pattern change: build a new solver
+                solver = None
+        if solver is None:
+            q = np.zeros(n)
+            q[0] = -1.0
+            solver = clarabel.DefaultSolver(sp.csc_matrix((n, n)), q, A, b, cones,
+                                            self.settings)
+            self._solvers[key] = solver
+        return solver.solve()
 
     def solve(self, prob: SufProblem) -> SufResult:
         """SUF lower bound [N] from the optimal control law of this class."""
@@ -124,14 +160,28 @@ class _ConicBase:
         if not rows.consistent:
             return SufResult(0.0, np.array([0.0, 0.0, -1.0]), self.method, "degenerate",
                              (time.perf_counter() - t0) * 1e3)
-        A, b, cones, n = self._assemble(rows, prob.force_bound_N)
-        q = np.zeros(n)
-        q[0] = -1.0
-        P = sp.csc_matrix((n, n))
-        solver = clarabel.DefaultSolver(P, q, A, b, cones, self.settings)
-        sol = solver.solve()
-        status = _status(sol)
-        info = {"iterations": int(sol.iterations), "clarabel_status": str(sol.status)}
+        p, k = rows.a_z.shape
+        n_work = p if self.min_working_rows <= 0 else min(p, max(self.min_working_rows,
+                                                                  2 * k + 4))
+        work = np.sort(np.argsort(rows.b, kind="stable")[:n_work])
+        iterations = 0
+        rounds = 0
+        while True:
+            sub = RobustRows(rows.a_F[work], rows.a_z[work], rows.b[work], True)
+            sol = self._solve_rows(sub, prob.force_bound_N)
+            rounds += 1
+            iterations += int(sol.iterations)
+            status = _status(sol)
+            if status != "optimal" or work.size == p:
+                break
+            out = np.ones(p, dtype=bool)
+            out[work] = False
+            bad = np.flatnonzero(out & self._violated(rows, np.asarray(sol.x)))
+            if bad.size == 0:
+                break
+            work = np.sort(np.concatenate([work, bad]))
+        info = {"iterations": iterations, "clarabel_status": str(sol.status),
+                "rounds": rounds, "working_rows": int(work.size), "rows": p}
         if status == "infeasible":
             return SufResult(0.0, np.array([0.0, 0.0, -1.0]), self.method, "infeasible",
                              (time.perf_counter() - t0) * 1e3, info=info)
@@ -140,12 +190,16 @@ class _ConicBase:
                               "indicates a modelling error)")
         x = np.asarray(sol.x)
         rho = max(0.0, float(x[0]))
-        direction = self._worst_direction(rows, x, np.asarray(sol.z))
+        direction = self._worst_direction(sub, x, np.asarray(sol.z))
         return SufResult(rho, direction, self.method, "optimal" if rho > 0 else "degenerate",
                          (time.perf_counter() - t0) * 1e3, info=info)
 
     def _worst_direction(self, rows: RobustRows, x: FloatArray, z: FloatArray) -> FloatArray:
         raise NotImplementedError
+
+
+def _row_tol(b: FloatArray) -> FloatArray:
+    return 1e-7 * np.maximum(1.0, np.abs(b))
 
 
 class AffineSolver(_ConicBase):
@@ -182,6 +236,15 @@ class AffineSolver(_ConicBase):
         cones: list[object] = [clarabel.NonnegativeConeT(2)]
         cones += [clarabel.SecondOrderConeT(4)] * p
         return A, b, cones, n
+
+    def _violated(self, rows: RobustRows, x: FloatArray) -> npt.NDArray[np.bool_]:
+        """Rows whose robust constraint fails at (ρ, z0, Ṽ) = x (exact test)."""
+        k = rows.a_z.shape[1]
+        z0 = x[1:1 + k]
+        V = x[1 + k:1 + 4 * k].reshape(k, 3)
+        c = x[0] * rows.a_F + rows.a_z @ V
+        lhs = rows.a_z @ z0 + np.sqrt((c * c).sum(axis=1))
+        return np.asarray(lhs - rows.b > _row_tol(rows.b))
 
     def _worst_direction(self, rows: RobustRows, x: FloatArray, z: FloatArray) -> FloatArray:
         # Cone i holds s = (b_i − a_zi·z0, c_i); its dual is ∝ (‖c_i‖, −c_i) when active, and
@@ -261,6 +324,29 @@ class QuadraticSolver(_ConicBase):
         cones: list[object] = [clarabel.NonnegativeConeT(2 + p)]
         cones += [clarabel.PSDTriangleConeT(4)] * p
         return A, b, cones, n
+
+    def _violated(self, rows: RobustRows, x: FloatArray) -> npt.NDArray[np.bool_]:
+        """Rows that may fail at x: sufficient test ``a_z·z0 + ‖c‖ + max(0, λmax(Q)) ≤ b``.
+
+        For ‖u‖ ≤ 1, ``c·u ≤ ‖c‖`` and ``uᵀQu ≤ max(0, λmax(Q))``; a row passing this test
+        holds (the S-lemma LMI then has a solution ξ). Rows that fail it are added to the
+        working set even if the exact test would pass: the result stays exact.
+        """
+        k = rows.a_z.shape[1]
+        iV = 1 + k
+        iW = iV + 3 * k
+        z0 = x[1:1 + k]
+        V = x[iV:iV + 3 * k].reshape(k, 3)
+        Wv = x[iW:iW + 6 * k].reshape(k, 6)
+        W = np.empty((k, 3, 3))
+        for e, (r, cc) in enumerate(_SYM3):
+            W[:, r, cc] = Wv[:, e]
+            W[:, cc, r] = Wv[:, e]
+        Q = np.einsum("il,lrc->irc", rows.a_z, W)
+        lmax = np.linalg.eigvalsh(Q)[:, -1]
+        c = x[0] * rows.a_F + rows.a_z @ V
+        lhs = rows.a_z @ z0 + np.sqrt((c * c).sum(axis=1)) + np.maximum(0.0, lmax)
+        return np.asarray(lhs - rows.b > _row_tol(rows.b))
 
     def _worst_direction(self, rows: RobustRows, x: FloatArray, z: FloatArray) -> FloatArray:
         # The most active LMI's dual Z = [[z00, y/2ᵀ], [...]] ⪰ 0 of rank 1 ≈ t [1; u][1; u]ᵀ:

@@ -143,7 +143,7 @@ class _ConicBase:
         if solver is not None:
             try:
                 solver.update(A=A, b=b)
-            except Exception:  # noqa: BLE001 - a pattern change: build a new solver
+            except Exception:
                 solver = None
         if solver is None:
             q = np.zeros(n)

@@ -199,6 +199,36 @@ def _driver_rig(desc: RobotDescription, tag: str, clock: Callable[[], float] = t
                                                                             peer_buses]
 
 
+def _transport_only(desc: RobotDescription, buses: Mapping[str, can.BusABC], resp: _Responder,
+                    cmd: JointCommand, ticks: int) -> dict[str, float]:
+    """python-can's share of a tick: 12 ``send`` + draining 15 frames with ``recv(0)``.
+
+    The same frames as the driver's, sent and received on the driver's buses without the
+    driver (no clamp, accounting or decoding); wall time [ms] per tick.
+    """
+    msgs = [(a.bus, can.Message(arbitration_id=codec.command_id(a.node_id), is_extended_id=False,
+                                data=codec.encode_command(
+                                    int(cmd.mode[a.joint_index]), float(cmd.q_ref[a.joint_index]),
+                                    0.0, float(cmd.tau_ff[a.joint_index]),
+                                    float(cmd.kp[a.joint_index]), float(cmd.kd[a.joint_index]),
+                                    k & 0xF), is_fd=desc.can.fd))
+            for k, a in enumerate(desc.can.actuators)]
+    per = []
+    for _ in range(ticks):
+        t0 = time.perf_counter()
+        for name, msg in msgs:
+            buses[name].send(msg, timeout=0.001)
+        t1 = time.perf_counter()
+        resp.answer()
+        t2 = time.perf_counter()
+        for bus in buses.values():
+            while bus.recv(0.0) is not None:
+                pass
+        t3 = time.perf_counter()
+        per.append((t1 - t0) + (t3 - t2))
+    return _stats_ms(per)
+
+
 def bench_driver_tick(desc: RobotDescription, cmd: JointCommand, ticks: int,
                       warmup: int = 100, profile: bool = False) -> dict[str, Any]:
     """Driver CPU and wall time per tick: ``send`` (12 frames) + ``receive(0)`` (12 + 3 frames).
@@ -228,6 +258,7 @@ def bench_driver_tick(desc: RobotDescription, cmd: JointCommand, ticks: int,
                 wall_recv.append(t3 - t2)
                 cpu.append((c1 - c0) + (c3 - c2))
         counters = drv.counters.as_dict()
+        transport = _transport_only(desc, drv.buses, resp, cmd, ticks)
         prof_text = ""
         if pr is not None:
             for _ in range(min(ticks, 1000)):
@@ -253,6 +284,8 @@ def bench_driver_tick(desc: RobotDescription, cmd: JointCommand, ticks: int,
         "cpu": _stats_ms(cpu),
         "send_wall_median_ms": float(np.median(wall_send) * 1e3),
         "receive_wall_median_ms": float(np.median(wall_recv) * 1e3),
+        "transport_only": transport,
+        "hal_share_median_ms": float(np.median(wall) * 1e3) - transport["median_ms"],
         "target_ms": TARGET_DRIVER_MS,
         "meets_target": bool(np.median(wall) * 1e3 <= TARGET_DRIVER_MS),
         "valid": bool(counters["lost"] == 0 and counters["late"] == 0
@@ -669,6 +702,9 @@ def format_table(r: Mapping[str, Any]) -> str:
               f"   wall: median {d['wall']['median_ms']:.3f} ms, p99 {d['wall']['p99_ms']:.3f}"
               f" ms   (send {d['send_wall_median_ms']:.3f}, receive "
               f"{d['receive_wall_median_ms']:.3f})",
+              f"   of which python-can's virtual bus alone (12 send + 15 recv): median "
+              f"{d['transport_only']['median_ms']:.3f} ms, so hal's own code "
+              f"{d['hal_share_median_ms']:.3f} ms",
               f"   CPU:  median {d['cpu']['median_ms']:.3f} ms, p99 {d['cpu']['p99_ms']:.3f} ms"
               f"   target <= {TARGET_DRIVER_MS} ms: {'met' if d['meets_target'] else 'MISSED'};"
               f" frames valid: {d['valid']}", ""]
@@ -784,7 +820,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _udp_driver_main(args)
     res = run_benchmark(args)
     if args.json:
-        print(json.dumps({k: v for k, v in res.items() if k != "profile_text"}))
+        res["driver_tick"].pop("profile_text", None)
+        print(json.dumps(res))
     else:
         print(format_table(res))
     return 0

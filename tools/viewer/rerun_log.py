@@ -175,9 +175,9 @@ class RerunTelemetryLogger:
             vecs = np.array([np.asarray(forces[n]) for n in names]) * FORCE_SCALE_M_PER_N
             colors = [_IN_CONTACT if state.get(n, False) else _NO_CONTACT for n in names]
             rec.log("world/contacts/forces", rr.Arrows3D(origins=origins, vectors=vecs,
-                                                         colors=colors, labels=names,
-                                                         show_labels=False))
-            rec.log("world/contacts/state", rr.Points3D(origins, radii=0.02, colors=colors))
+                                                         radii=0.008, colors=colors,
+                                                         labels=names, show_labels=False))
+            rec.log("world/contacts/state", rr.Points3D(origins, radii=0.035, colors=colors))
 
     def _log_timing(self, f: Mapping[str, Any]) -> None:
         for name, dt in f["stage_times_s"].items():

@@ -45,7 +45,8 @@ fusion of leg kinematics and IMU", simplified as stated here):
     stance points, which keeps the height absolute instead of drifting.
   - *Slip rejection*: with three or more usable stance contacts, a contact whose kinematic
     velocity measurement is further than ``slip_gate_m_s`` from the per-axis median of all of
-    them is excluded that tick (a slipping or falsely reported contact disagrees with the rest).
+    them is excluded that tick (a slipping or falsely reported contact disagrees with the rest)
+    and its stance point re-initialised when it agrees again.
 * **Joint positions and velocities: the encoders.**
 
 Faults (never raise on sensor data; the supervisor reads the flags and decides):
@@ -54,9 +55,10 @@ Faults (never raise on sensor data; the supervisor reads the flags and decides):
   forward, ``q += q̇ dt`` with its last velocity (for at most ``max_joint_predict_s``, then it
   holds still); it is flagged stale once the frame's age
   (:attr:`JointState.age_s`) exceeds ``stale_periods`` control periods, and any contact whose
-  leg holds a stale joint is excluded from the measurements (its stance point stays in the
-  state and is used again when the leg is fresh). All joints stale:
-  :attr:`RobotState.all_joints_stale` and no kinematic update (the IMU alone predicts).
+  leg holds a stale joint is excluded from the measurements (its stance point is
+  re-initialised when the leg is fresh again: the foot may have moved meanwhile). All joints
+  stale: :attr:`RobotState.all_joints_stale`, no leg kinematics (the IMU predicts; prongs in
+  stance, rigid on the base, still measure).
 * *stale IMU*: no new sample (stamp and counter unchanged) for longer than ``stale_periods``
   periods. Orientation is then integrated from the last angular velocity and the filter predicts
   at constant velocity (inflated process noise) with the kinematic updates only;
@@ -83,6 +85,7 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
+from scipy.linalg.lapack import dposv as _dposv
 
 from hal.types import ImuSample, JointState
 from wbc.model import RobotModel
@@ -293,13 +296,16 @@ class StateEstimator:
         config: Tuning; defaults if ``None``.
 
     Attributes:
-        resets: Times the filter was re-initialised because it became non-finite.
+        state: The :class:`RobotState` every update overwrites and returns.
+        resets: Times the filter was re-initialised because it became non-finite or its
+            innovation covariance was not positive definite.
         slip_rejections: Contact-ticks excluded by the slip gate (cumulative).
     """
 
     def __init__(self, rm: RobotModel, rate_hz: float,
                  config: EstimatorConfig | None = None) -> None:
-        if not (isinstance(rate_hz, int | float) and math.isfinite(rate_hz) and rate_hz > 0):
+        if isinstance(rate_hz, bool) or not isinstance(rate_hz, int | float) \
+                or not math.isfinite(rate_hz) or rate_hz <= 0:
             raise ValueError(f"rate_hz: expected a finite rate > 0 Hz, got {rate_hz!r}")
         self.rm = rm
         self.rate_hz = float(rate_hz)
@@ -315,53 +321,101 @@ class StateEstimator:
         self._name_index = {n: i for i, n in enumerate(names)}
         nc = len(names)
         self._nc = nc
-        self._fids = rm.contact_frame_ids(names)
         self._radius = np.array([rm.contact_radius_m(n) for n in names])
+        feet = [i for i, n in enumerate(names) if n in rm.foot_contact_frame_ids]
+        self._feet = [(i, rm.foot_contact_frame_ids[names[i]]) for i in feet]
+        nf = len(feet)
+        if feet != list(range(nf)):
+            raise ValueError("rm.contact_names: expected the feet first, then the prongs")
+        self._prongs = slice(nf, nc)
+        self._has_prongs = nc > nf
         # joints of the leg of each contact (prongs: none)
         self._leg = np.zeros((nc, nj), dtype=bool)
-        for i, n in enumerate(names):
-            if n in rm.foot_contact_frame_ids:
-                self._leg[i, rm.leg_joint_indices(n)] = True
+        for i in feet:
+            self._leg[i, rm.leg_joint_indices(names[i])] = True
         self._quat_bi, self._r_bi, self._p_bi = _imu_mounting(rm)
         self._quat_bi_conj = (-self._quat_bi[0], -self._quat_bi[1], -self._quat_bi[2],
                               self._quat_bi[3])
         # kinematics buffers (base at the origin, identity orientation)
         self._q_fk = pin.neutral(rm.model)
         self._v_fk = np.zeros(rm.nv)
-        self._r = np.zeros((nc, 3))          # contact centre in base [m]
-        self._lin = np.zeros((nc, 3))        # ω_B × r_i + u_i, base frame [m/s]
-        self._ang = np.zeros((nc, 3))        # ω_B + ψ_i, base frame [rad/s]
+        self._r = np.zeros((nc, 3))            # contact centre r_i, base frame [m]
+        self._la = np.zeros((nc, 6))           # [ω_B × r_i + u_i, ω_B + ψ_i], base frame
+        self._wla = np.zeros((nc, 6))          # the same in world axes
+        self._wr = np.zeros((nc, 3))           # R_WB r_i [m]
+        self._vm = np.zeros((nc, 3))           # leg odometry base velocity, world [m/s]
+        self._skew = np.zeros((3, 3))
+        # (a_x, a_y, a_z) @ _ez = (a_y, −a_x, 0) = a × e_z
+        self._ez = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+        self._tmp3 = np.zeros((nc, 3))
+        if self._has_prongs:
+            data = rm.new_data()
+            pin.framesForwardKinematics(rm.model, data, pin.neutral(rm.model))
+            for i in range(nf, nc):
+                self._r[i] = data.oMf[rm.prong_frame_ids[names[i]]].translation
+        self._r_prongs = self._r[self._prongs].copy()
+        self._rho_col = self._radius[:, None].copy()
         # joint estimates
         self._qj = np.zeros(nj)
         self._dqj = np.zeros(nj)
-        self._last_stamp = np.full(nj, np.nan)
+        self._last_stamp = np.full(nj, -np.inf)
         self._fresh = np.zeros(nj, dtype=bool)
         self._bad = np.zeros(nj, dtype=bool)
+        self._unusable = np.zeros(nj, dtype=bool)
         self._have_joint = np.zeros(nj, dtype=bool)
         # IMU
         self._quat_wb: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
-        self._rot = np.eye(3)                # R_WB
-        self._omega = np.zeros(3)            # ω_B [rad/s]
-        self._acc_w = np.zeros(3)            # base acceleration in world [m/s²]
+        self._rot = np.eye(3)                  # R_WB
+        self._omega = np.zeros(3)              # ω_B [rad/s]
+        self._acc_w = np.zeros(3)              # base acceleration, world [m/s²]
         self._f_b = np.zeros(3)
         self._zero3 = np.zeros(3)
         self._imu_key: tuple[float, int] | None = None
         self._imu_last_new_t = -math.inf
         self._have_imu = False
-        # filter
+        # filter: x = [p, v, c_1..c_nc]; measurement rows: per contact 3 position + 1 ground,
+        # then 3 rows of the legs' averaged velocity
         n = 6 + 3 * nc
         self._n = n
         self._x = np.zeros(n)
+        self._xc = self._x[6:].reshape(nc, 3)
         self._P = np.zeros((n, n))
-        self._Q = np.zeros((n, n))
-        m_max = 6 * nc + nc
-        self._H = np.zeros((m_max, n))
-        self._z = np.zeros(m_max)
-        self._Rm = np.zeros(m_max)
+        mrows = 4 * nc + 3
+        self._H = np.zeros((mrows, n))
+        for i in range(nc):
+            ci = 6 + 3 * i
+            for k in range(3):
+                self._H[4 * i + k, k] = -1.0
+                self._H[4 * i + k, ci + k] = 1.0
+            self._H[4 * i + 3, ci + 2] = 1.0
+        for k in range(3):
+            self._H[4 * nc + k, 3 + k] = 1.0
+        self._z = np.zeros(mrows)
+        self._z4 = self._z[:4 * nc].reshape(nc, 4)
+        self._z4[:, 3] = cfg.ground_height_m + self._radius
+        self._Rm = np.zeros(mrows)
+        r4 = self._Rm[:4 * nc].reshape(nc, 4)
+        r4[:, :3] = cfg.kin_position_std_m ** 2
+        r4[:, 3] = cfg.ground_std_m ** 2
+        self._rowmask = np.zeros(mrows, dtype=bool)
+        self._mask4 = self._rowmask[:4 * nc].reshape(nc, 4)
+        # process noise: P.flat[q_idx] += q_val (cached for the last dt)
+        idx = []
+        for k in range(3):
+            idx += [k * n + k, k * n + 3 + k, (3 + k) * n + k, (3 + k) * n + 3 + k]
+        idx += [j * n + j for j in range(6, n)]
+        self._q_idx = np.array(idx, dtype=np.int64)
+        self._q_val = np.zeros(len(idx))
+        self._q_key = (math.nan, False)
         self._c_valid = np.zeros(nc, dtype=bool)
         self._stance = np.zeros(nc, dtype=bool)
         self._usable = np.zeros(nc, dtype=bool)
-        self._vmeas = np.zeros((nc, 3))
+        self._measured = np.zeros(nc, dtype=bool)
+        self._rows_key = b""
+        self._rows = np.zeros(0, dtype=np.int64)
+        self._h = np.zeros((0, n))
+        self._rm_rows = np.zeros(0)
+        self._use_w = np.zeros(nc)
         self._initialized = False
         self._t_prev = math.nan
         self.resets = 0
@@ -383,14 +437,20 @@ class StateEstimator:
         """The IMU frame in the base frame: ``(R_BI, p_BI [m])`` (copies)."""
         return self._r_bi.copy(), self._p_bi.copy()
 
+    @property
+    def initialized(self) -> bool:
+        """Whether the filter has been initialised."""
+        return self._initialized
+
     def reset(self) -> None:
-        """Forget everything; the next update with a valid IMU sample re-initialises."""
+        """Forget everything; the next update with valid inputs re-initialises."""
         self._initialized = False
         self._t_prev = math.nan
         self._have_joint[:] = False
         self._have_imu = False
         self._imu_key = None
-        self._last_stamp[:] = np.nan
+        self._imu_last_new_t = -math.inf
+        self._last_stamp[:] = -np.inf
         self._c_valid[:] = False
 
     def update(self, joint_state: JointState, imu: ImuSample,
@@ -426,13 +486,16 @@ class StateEstimator:
         self._kinematics()
         if not self._initialized:
             if imu_ok and not st.all_joints_stale:
-                self._initialize()
+                self._initialize(st)
+            else:
+                st.contact_used[:] = False
+                st.slip_rejected[:] = False
         else:
             self._predict(dt, imu_ok)
-            self._correct(st)
-            if not (np.isfinite(self._x).all() and np.isfinite(self._P).all()):
+            ok = self._correct(st)
+            if not ok or not (np.isfinite(self._x).all() and np.isfinite(self._P).all()):
                 self.resets += 1
-                self._initialize()
+                self._initialize(st)
         self._write_state(st, t)
         return st
 
@@ -461,27 +524,32 @@ class StateEstimator:
     def _read_joints(self, js: JointState, dt: float, st: RobotState) -> None:
         nj = self._nj
         q, dq, age, stamp = js.q, js.dq, js.age_s, js.stamp_s
-        for name, arr in (("q", q), ("dq", dq), ("age_s", age), ("stamp_s", stamp)):
-            if arr.shape != (nj,):
-                raise ValueError(f"joint_state.{name}: expected shape ({nj},), got {arr.shape}")
+        if q.shape != (nj,) or dq.shape != (nj,) or age.shape != (nj,) or stamp.shape != (nj,):
+            raise ValueError(f"joint_state: q, dq, age_s, stamp_s must have shape ({nj},), got "
+                             f"{q.shape}, {dq.shape}, {age.shape}, {stamp.shape}")
         fresh, bad = self._fresh, self._bad
         # a frame is new if its receive stamp changed since the last update
         np.not_equal(stamp, self._last_stamp, out=fresh)
-        fresh &= np.isfinite(stamp)
-        np.isfinite(q, out=bad)
-        bad &= np.isfinite(dq)
-        np.logical_not(bad, out=bad)                 # bad = non-finite value
-        fresh &= ~bad
         self._last_stamp[:] = stamp
-        # fresh joints take the encoder values; the others are predicted forward
+        np.isfinite(q + dq, out=bad)
+        if fresh.all() and bad.all():             # every joint fresh and finite (fast path)
+            self._qj[:] = q
+            self._dqj[:] = dq
+            self._have_joint[:] = True
+            st.joint_stale[:] = False
+            st.joint_invalid[:] = False
+            st.all_joints_stale = False
+            return
+        np.logical_not(bad, out=bad)              # bad = non-finite value this tick
+        fresh &= np.isfinite(stamp)
+        fresh &= ~bad
+        # the others are predicted forward, q += q̇ dt (held still beyond the horizon)
         self._qj += self._dqj * dt
         self._qj[fresh] = q[fresh]
         self._dqj[fresh] = dq[fresh]
         self._have_joint |= fresh
-        # beyond the prediction horizon a stale joint holds still
         self._dqj[~fresh & ~(age <= self.config.max_joint_predict_s)] = 0.0
         stale = st.joint_stale
-        # stale: not fresh and (too old, non-finite now, or never received)
         np.greater(age, self.stale_age_s, out=stale)
         stale |= ~np.isfinite(age)
         stale &= ~fresh
@@ -491,43 +559,39 @@ class StateEstimator:
 
     def _read_imu(self, imu: ImuSample, dt: float, t: float, st: RobotState) -> bool:
         """Take the IMU sample if new and valid; return whether a valid fresh sample is in."""
-        qi, gyro, acc = imu.quat_xyzw, imu.gyro_rad_s, imu.accel_m_s2
         key = (float(imu.stamp_s), int(imu.counter))
         is_new = key != self._imu_key and math.isfinite(key[0])
         self._imu_key = key
         invalid = False
         if is_new:
+            qi, gyro, acc = imu.quat_xyzw, imu.gyro_rad_s, imu.accel_m_s2
             if qi.shape != (4,) or gyro.shape != (3,) or acc.shape != (3,):
-                raise ValueError(f"imu: expected quat_xyzw (4,), gyro_rad_s (3,), accel_m_s2 (3,), "
-                                 f"got {qi.shape}, {gyro.shape}, {acc.shape}")
-            x, y, z, w = float(qi[0]), float(qi[1]), float(qi[2]), float(qi[3])
+                raise ValueError(f"imu: expected quat_xyzw (4,), gyro_rad_s (3,), accel_m_s2 "
+                                 f"(3,), got {qi.shape}, {gyro.shape}, {acc.shape}")
+            x, y, z, w = qi.tolist()
+            g0, g1, g2 = gyro.tolist()
+            a0, a1, a2 = acc.tolist()
             nrm = math.sqrt(x * x + y * y + z * z + w * w)
-            g0, g1, g2 = float(gyro[0]), float(gyro[1]), float(gyro[2])
-            a0, a1, a2 = float(acc[0]), float(acc[1]), float(acc[2])
-            finite = math.isfinite(nrm + g0 + g1 + g2 + a0 + a1 + a2)
-            if not finite or abs(nrm - 1.0) > 0.05:
+            if not math.isfinite(nrm + g0 + g1 + g2 + a0 + a1 + a2) or abs(nrm - 1.0) > 0.05:
                 invalid = True
             else:
                 qb = _quat_mul((x / nrm, y / nrm, z / nrm, w / nrm), self._quat_bi_conj)
-                n2 = math.sqrt(qb[0] ** 2 + qb[1] ** 2 + qb[2] ** 2 + qb[3] ** 2)
+                n2 = math.sqrt(qb[0] * qb[0] + qb[1] * qb[1] + qb[2] * qb[2] + qb[3] * qb[3])
                 self._quat_wb = (qb[0] / n2, qb[1] / n2, qb[2] / n2, qb[3] / n2)
                 _quat_to_matrix(self._quat_wb, self._rot)
                 r = self._r_bi
-                g = (g0, g1, g2)
-                a = (a0, a1, a2)
                 om, fb = self._omega, self._f_b
-                for k in range(3):
-                    om[k] = r[k, 0] * g[0] + r[k, 1] * g[1] + r[k, 2] * g[2]
-                    fb[k] = r[k, 0] * a[0] + r[k, 1] * a[1] + r[k, 2] * a[2]
+                om[0], om[1], om[2] = g0, g1, g2
+                fb[0], fb[1], fb[2] = a0, a1, a2
+                om[:] = r @ om
+                fb[:] = r @ fb
                 # move the specific force from the IMU point to the base origin (centripetal)
-                p = self._p_bi
-                wxp = (om[1] * p[2] - om[2] * p[1], om[2] * p[0] - om[0] * p[2],
-                       om[0] * p[1] - om[1] * p[0])
-                cen = (om[1] * wxp[2] - om[2] * wxp[1], om[2] * wxp[0] - om[0] * wxp[2],
-                       om[0] * wxp[1] - om[1] * wxp[0])
-                fb[0] -= cen[0]
-                fb[1] -= cen[1]
-                fb[2] -= cen[2]
+                w0, w1, w2 = om.tolist()
+                p0, p1, p2 = self._p_bi.tolist()
+                c0, c1, c2 = w1 * p2 - w2 * p1, w2 * p0 - w0 * p2, w0 * p1 - w1 * p0
+                fb[0] -= w1 * c2 - w2 * c1
+                fb[1] -= w2 * c0 - w0 * c2
+                fb[2] -= w0 * c1 - w1 * c0
                 np.dot(self._rot, fb, out=self._acc_w)
                 self._acc_w[2] -= GRAVITY_M_S2
                 self._imu_last_new_t = t
@@ -535,13 +599,12 @@ class StateEstimator:
         ok = is_new and not invalid
         if not ok and self._initialized and dt > 0.0:
             # hold the angular velocity and integrate the orientation (body-frame increment)
-            om = self._omega
-            ang = math.sqrt(om[0] ** 2 + om[1] ** 2 + om[2] ** 2) * dt
-            if ang > 1e-12:
-                s = math.sin(0.5 * ang) / (ang / dt)
-                dq_ = (om[0] * s, om[1] * s, om[2] * s, math.cos(0.5 * ang))
-                qn = _quat_mul(self._quat_wb, dq_)
-                n2 = math.sqrt(sum(c * c for c in qn))
+            w0, w1, w2 = self._omega.tolist()
+            wn = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+            if wn * dt > 1e-12:
+                s = math.sin(0.5 * wn * dt) / wn
+                qn = _quat_mul(self._quat_wb, (w0 * s, w1 * s, w2 * s, math.cos(0.5 * wn * dt)))
+                n2 = math.sqrt(qn[0] * qn[0] + qn[1] * qn[1] + qn[2] * qn[2] + qn[3] * qn[3])
                 self._quat_wb = (qn[0] / n2, qn[1] / n2, qn[2] / n2, qn[3] / n2)
                 _quat_to_matrix(self._quat_wb, self._rot)
         st.imu_invalid = invalid
@@ -550,7 +613,7 @@ class StateEstimator:
 
     # ------------------------------------------------------------------ kinematics
     def _kinematics(self) -> None:
-        """Contact centres, their velocities and the feet's angular velocities, base frame."""
+        """Contact centres and velocities (base frame, then world axes) and leg odometry."""
         model, data = self._model, self._data
         qf, vf = self._q_fk, self._v_fk
         qf[7:] = self._qj
@@ -558,60 +621,79 @@ class StateEstimator:
         vf[6:] = self._dqj
         pin.forwardKinematics(model, data, qf, vf)
         lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-        r, lin, ang = self._r, self._lin, self._ang
-        for i, fid in enumerate(self._fids):
+        r, la = self._r, self._la
+        for i, fid in self._feet:
             r[i] = pin.updateFramePlacement(model, data, fid).translation
-            mot = pin.getFrameVelocity(model, data, fid, lwa)
-            lin[i] = mot.linear
-            ang[i] = mot.angular
+            la[i] = pin.getFrameVelocity(model, data, fid, lwa).vector
+        if self._has_prongs:                      # rigid on the base: ω × r, ω
+            w0, w1, w2 = self._omega.tolist()
+            sk = self._skew
+            sk[0, 1], sk[0, 2], sk[1, 0] = -w2, w1, w2
+            sk[1, 2], sk[2, 0], sk[2, 1] = -w0, -w1, w0
+            la[self._prongs, :3] = self._r_prongs @ sk.T
+            la[self._prongs, 3:] = self._omega
+        rot_t = self._rot.T
+        np.matmul(r, rot_t, out=self._wr)
+        np.matmul(la.reshape(-1, 3), rot_t, out=self._wla.reshape(-1, 3))
+        # leg odometry: v = R(ω_B + ψ_i) × ρ e_z − R(ω_B × r_i + u_i), world [m/s]
+        wla, vm, tmp = self._wla, self._vm, self._tmp3
+        np.matmul(wla[:, 3:], self._ez, out=tmp)
+        tmp *= self._rho_col
+        np.subtract(tmp, wla[:, :3], out=vm)
 
     # ------------------------------------------------------------------ filter
-    def _initialize(self) -> None:
+    def _initialize(self, st: RobotState) -> None:
         cfg = self.config
-        nc = self._nc
         x, P = self._x, self._P
         x[:] = 0.0
         P[:] = 0.0
-        rot = self._rot
-        stance = self._stance
-        stance[:] = self.state.contact
-        self._usable_mask(stance)
+        self._stance[:] = st.contact
+        self._usable_mask(st)
         use = self._usable
-        world_r = self._r @ rot.T                  # R r_i, world [m]
+        wr = self._wr
         if use.any():
-            h = float(np.mean(cfg.ground_height_m + self._radius[use] - world_r[use, 2]))
+            h = float(np.mean(cfg.ground_height_m + self._radius[use] - wr[use, 2]))
         elif cfg.initial_base_height_m is not None:
             h = cfg.initial_base_height_m
         else:
             h = self.rm.standing_height_m()
         x[0], x[1], x[2] = cfg.initial_base_xy_m[0], cfg.initial_base_xy_m[1], h
+        if use.any():  # level the initial velocity with the legs' odometry
+            x[3:6] = self._vm[use].mean(axis=0)
         sp2 = cfg.initial_position_std_m ** 2
+        sv2 = cfg.initial_velocity_std_m_s ** 2
         for k in range(3):
             P[k, k] = sp2
-            P[3 + k, 3 + k] = cfg.initial_velocity_std_m_s ** 2
+            P[3 + k, 3 + k] = sv2
         self._c_valid[:] = False
-        for i in range(nc):
+        for i in range(self._nc):
             if use[i]:
-                self._touchdown(i, world_r[i])
+                self._touchdown(i)
             else:
+                self._xc[i] = x[:3] + wr[i]
                 ci = 6 + 3 * i
-                x[ci:ci + 3] = x[:3] + world_r[i]
                 for k in range(3):
                     P[ci + k, ci + k] = 1.0
+        st.contact_used[:] = use
+        st.slip_rejected[:] = False
         self._initialized = True
 
-    def _usable_mask(self, stance: BoolArray) -> None:
+    def _usable_mask(self, st: RobotState) -> None:
         """Stance contacts whose leg has no stale or invalid joint (prongs: always)."""
-        bad = self.state.joint_stale | self.state.joint_invalid
         use = self._usable
-        np.logical_not(self._leg[:, bad].any(axis=1), out=use)
-        use &= stance
+        bad = self._unusable
+        np.logical_or(st.joint_stale, st.joint_invalid, out=bad)
+        if bad.any():
+            np.logical_not(self._leg[:, bad].any(axis=1), out=use)
+            use &= self._stance
+        else:
+            use[:] = self._stance
 
-    def _touchdown(self, i: int, world_r_i: FloatArray) -> None:
+    def _touchdown(self, i: int) -> None:
         """(Re)initialise stance point ``i`` at ``p + R r_i``, correlated with ``p``."""
         x, P = self._x, self._P
         ci = 6 + 3 * i
-        x[ci:ci + 3] = x[:3] + world_r_i
+        x[ci:ci + 3] = x[:3] + self._wr[i]
         P[ci:ci + 3, :] = P[0:3, :]
         P[:, ci:ci + 3] = P[:, 0:3]
         P[ci:ci + 3, ci:ci + 3] = P[0:3, 0:3]
@@ -624,108 +706,96 @@ class StateEstimator:
         if dt <= 0.0:
             return
         cfg = self.config
-        x, P, Q = self._x, self._P, self._Q
+        x, P = self._x, self._P
         a = self._acc_w if imu_ok else self._zero3
         # base: constant acceleration input
-        x[0:3] += x[3:6] * dt + 0.5 * dt * dt * a
-        x[3:6] += a * dt
-        # stance points roll with their spheres: c += dt ω_W × ρ e_z
-        rot = self._rot
-        for i in range(self._nc):
-            if self._c_valid[i] and self._stance[i]:
-                w = rot @ self._ang[i]
-                rho = self._radius[i]
-                ci = 6 + 3 * i
-                x[ci] += dt * rho * w[1]
-                x[ci + 1] -= dt * rho * w[0]
+        x[0:3] += dt * x[3:6] + (0.5 * dt * dt) * a
+        x[3:6] += dt * a
+        # stance points roll with their spheres: c += dt ω_W × ρ e_z (only valid stance points
+        # matter; the others are re-initialised before use)
+        wla, xc, rho = self._wla, self._xc, self._radius
+        xc[:, 0] += (dt * rho) * wla[:, 4]
+        xc[:, 1] -= (dt * rho) * wla[:, 3]
         # P = F P Fᵀ + Q with F = [[I, dt I], [0, I]] on the base block (identity elsewhere)
         P[0:3, :] += dt * P[3:6, :]
         P[:, 0:3] += dt * P[:, 3:6]
-        sa2 = (cfg.accel_noise_std_m_s2 if imu_ok else cfg.accel_noise_no_imu_std_m_s2) ** 2
-        q11, q12, q22 = sa2 * dt ** 3 / 3.0, sa2 * dt ** 2 / 2.0, sa2 * dt
-        sc2 = cfg.contact_walk_std_m_sqrt_s ** 2 * dt
-        Q[:] = 0.0
-        for k in range(3):
-            Q[k, k] = q11
-            Q[k, 3 + k] = Q[3 + k, k] = q12
-            Q[3 + k, 3 + k] = q22
-        diag = np.einsum("ii->i", Q)
-        diag[6:] = sc2
-        P += Q
+        key = (dt, imu_ok)
+        if key != self._q_key:
+            self._q_key = key
+            sa2 = (cfg.accel_noise_std_m_s2 if imu_ok else cfg.accel_noise_no_imu_std_m_s2) ** 2
+            qv = self._q_val
+            for k in range(3):
+                qv[4 * k:4 * k + 4] = (sa2 * dt ** 3 / 3.0, sa2 * dt ** 2 / 2.0,
+                                       sa2 * dt ** 2 / 2.0, sa2 * dt)
+            qv[12:] = cfg.contact_walk_std_m_sqrt_s ** 2 * dt
+        P.flat[self._q_idx] += self._q_val
 
-    def _correct(self, st: RobotState) -> None:
+    def _correct(self, st: RobotState) -> bool:
+        """Kinematic measurement update; return False if the update failed numerically."""
         cfg = self.config
-        x, P, H, z, Rm = self._x, self._P, self._H, self._z, self._Rm
+        x, P = self._x, self._P
         stance = self._stance
         stance[:] = st.contact
         self._c_valid &= stance                   # swing: the point is forgotten
         st.slip_rejected[:] = False
-        if st.all_joints_stale:
-            self._usable[:] = False
-            st.contact_used[:] = False
-            return
-        self._usable_mask(stance)
         use = self._usable
-        rot = self._rot
-        world_r = self._r @ rot.T                 # R r_i [m]
-        # leg odometry: v = R(ang_i) × ρ e_z − R lin_i, world [m/s]
-        vm = self._vmeas
-        wang = self._ang @ rot.T
-        np.matmul(self._lin, rot.T, out=vm)
-        np.negative(vm, out=vm)
-        vm[:, 0] += wang[:, 1] * self._radius
-        vm[:, 1] -= wang[:, 0] * self._radius
-        n_use = int(use.sum())
-        if n_use >= 3:
-            med = np.median(vm[use], axis=0)
-            dev = np.abs(vm - med).max(axis=1)
-            slip = use & (dev > cfg.slip_gate_m_s)
-            if slip.any() and int(slip.sum()) < n_use:
-                st.slip_rejected[:] = slip
-                self.slip_rejections += int(slip.sum())
-                use &= ~slip
+        self._usable_mask(st)                     # all joints stale: only prongs remain
+        n_use = int(np.count_nonzero(use))
+        vm = self._vm
+        if n_use >= 3:                            # slip gate around the per-axis median
+            vs = np.sort(vm[use], axis=0)
+            # every leg within the gate of the median if the spread is below it (fast path)
+            if float((vs[-1] - vs[0]).max()) > cfg.slip_gate_m_s:
+                med = 0.5 * (vs[(n_use - 1) // 2] + vs[n_use // 2])
+                dev = np.abs(vm - med).max(axis=1)
+                slip = use & (dev > cfg.slip_gate_m_s)
+                n_slip = int(np.count_nonzero(slip))
+                if 0 < n_slip < n_use:
+                    st.slip_rejected[:] = slip
+                    self.slip_rejections += n_slip
+                    use &= ~slip
+                    n_use -= n_slip
         st.contact_used[:] = use
-        # newly usable stance points: initialise (no position measurement this tick)
-        m = 0
-        sr2 = cfg.kin_position_std_m ** 2
-        sv2 = cfg.kin_velocity_std_m_s ** 2
-        sg2 = cfg.ground_std_m ** 2
-        H[:] = 0.0
-        for i in range(self._nc):
-            if not use[i]:
-                continue
-            ci = 6 + 3 * i
-            if not self._c_valid[i]:
-                self._touchdown(i, world_r[i])
-            else:
-                for k in range(3):               # R r_i = c_i − p
-                    H[m + k, k] = -1.0
-                    H[m + k, ci + k] = 1.0
-                    z[m + k] = world_r[i, k]
-                    Rm[m + k] = sr2
-                m += 3
-                if cfg.flat_ground:              # c_i,z = ground + ρ_i
-                    H[m, ci + 2] = 1.0
-                    z[m] = cfg.ground_height_m + self._radius[i]
-                    Rm[m] = sg2
-                    m += 1
-            for k in range(3):                   # leg odometry: v
-                H[m + k, 3 + k] = 1.0
-                z[m + k] = vm[i, k]
-                Rm[m + k] = sv2
-            m += 3
-        if m == 0:
-            return
-        h = H[:m]
-        hp = h @ P                                # (m, n)
+        # a stance point excluded this tick (stale leg, slip) is forgotten: the foot may move
+        # meanwhile, so it is re-initialised when the leg is usable again
+        self._c_valid &= use
+        if n_use == 0:
+            return True
+        # stance points usable for the first time since touchdown: initialise them
+        new = use & ~self._c_valid
+        if new.any():
+            for i in np.flatnonzero(new):
+                self._touchdown(int(i))
+        meas = self._measured
+        np.logical_and(use, ~new, out=meas)
+        key = meas.tobytes() + use.tobytes()
+        if key != self._rows_key:                 # the measurement layout changed
+            self._rows_key = key
+            mask4 = self._mask4
+            mask4[:, :3] = meas[:, None]
+            mask4[:, 3] = meas if cfg.flat_ground else False
+            self._rowmask[-3:] = True
+            self._Rm[-3:] = cfg.kin_velocity_std_m_s ** 2 / n_use
+            self._rows = np.flatnonzero(self._rowmask)
+            self._h = self._H[self._rows]
+            self._rm_rows = self._Rm[self._rows]
+            self._use_w = use / float(n_use)
+        self._z4[:, :3] = self._wr
+        np.dot(self._use_w, vm, out=self._z[-3:])  # the legs' velocities, averaged
+        rows, h = self._rows, self._h
+        hp = h @ P
         s = hp @ h.T
-        s[np.diag_indices(m)] += Rm[:m]
-        innov = z[:m] - h @ x
-        kt = np.linalg.solve(s, hp)               # Kᵀ = S⁻¹ H P  (S, P symmetric)
-        x += kt.T @ innov
+        m = s.shape[0]
+        s.flat[::m + 1] += self._rm_rows
+        innov = self._z[rows] - h @ x
+        _, kt, info = _dposv(s, hp, overwrite_a=1)   # Kᵀ = S⁻¹ H P
+        if info != 0:
+            return False
+        x += innov @ kt
         P -= hp.T @ kt
         P += P.T
         P *= 0.5
+        return True
 
     # ------------------------------------------------------------------ output
     def _write_state(self, st: RobotState, t: float) -> None:
@@ -735,11 +805,9 @@ class StateEstimator:
         q[0:3] = x[0:3]
         q[3], q[4], q[5], q[6] = self._quat_wb
         q[7:] = self._qj
-        # v_B = R_WBᵀ v_W
-        np.dot(self._rot.T, x[3:6], out=v[0:3])
+        np.dot(self._rot.T, x[3:6], out=v[0:3])   # v_B = R_WBᵀ v_W
         v[3:6] = self._omega
         v[6:] = self._dqj
-        np.einsum("ii->i", self._P[0:3, 0:3], out=st.base_position_var_m2)
-        np.einsum("ii->i", self._P[3:6, 3:6], out=st.base_velocity_var_m2_s2)
-        if not self._initialized:
-            st.contact_used[:] = False
+        p = self._P
+        st.base_position_var_m2[:] = (p[0, 0], p[1, 1], p[2, 2])
+        st.base_velocity_var_m2_s2[:] = (p[3, 3], p[4, 4], p[5, 5])

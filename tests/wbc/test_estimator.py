@@ -135,7 +135,7 @@ def test_estimator_maps_imu_to_base_orientation_and_twist(rm: RobotModel) -> Non
     st = est.update(js, imu, [], 0.0)
     assert st.initialized and st.ok
     assert rot_angle_deg(st.q[3:7], quat_wb) < 1e-3
-    np.testing.assert_allclose(st.v[3:6], omega_b, atol=2e-3 * 0 + 1e-12)
+    np.testing.assert_allclose(st.v[3:6], omega_b, atol=1e-12)
     np.testing.assert_allclose(st.q[7:], syn.q[7:])
 
 
@@ -148,11 +148,12 @@ def test_specific_force_mapping_keeps_a_rotating_base_still(rm: RobotModel) -> N
     for k in range(400):
         js, imu = syn.tick(k * DT)
         st = est.update(js, imu, [], k * DT)
+        quat_true = syn.q[3:7].copy()
         syn.advance(DT)
     # 1 s of integration: a wrong frame (gravity 19.6 m/s² off) or no centripetal correction
     # (about 0.3 m/s² here) would show as metres per second
     assert np.linalg.norm(st.v[:3]) < 5e-3, st.v[:3]
-    assert rot_angle_deg(st.q[3:7], syn.q[3:7]) < 1e-3
+    assert rot_angle_deg(st.q[3:7], quat_true) < 1e-3
     np.testing.assert_allclose(st.v[3:6], omega_b, atol=1e-9)
 
 
@@ -299,7 +300,7 @@ def test_bad_arguments_name_the_field(rm: RobotModel) -> None:
         est.update(bad, imu, [], 2.0)
     with pytest.raises(ValueError, match="rate_hz"):
         StateEstimator(rm, 0.0)
-    with pytest.raises(ValueError, match="estimator.kin_position_std_m"):
+    with pytest.raises(ValueError, match=r"estimator\.kin_position_std_m"):
         EstimatorConfig(kin_position_std_m=-1.0)
 
 

@@ -655,7 +655,7 @@ def run_benchmark(args: argparse.Namespace) -> dict[str, Any]:
         "python": platform.python_version(),
         "can.__version__": can.__version__,
         "params": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()
-                   if not k.startswith("_") and k not in ("out", "ready_file", "wait_file")},
+                   if k not in ("out", "ready_file", "wait_file", "udp_driver", "pace", "rate")},
     }
     res["codec"] = bench_codec_section(args.codec_n)
     res["driver_tick"] = bench_driver_tick(desc, cmd, args.ticks, profile=args.profile)

@@ -7,7 +7,8 @@ Schema (every other key is an error naming it)::
       "q": [...],             # pinocchio configuration: base x,y,z [m], quaternion x,y,z,w,
                               # then joints [rad] in pinocchio's order
       "contacts": ["LF_FOOT", {"parent": "base", "position": [x, y, z],
-                               "normal": [0, 0, 1], "name": "FRONT_PRONG"}, ...],
+                               "normal": [0, 0, 1], "name": "FRONT_PRONG",
+                               "radius": 0.025}, ...],
       "end_effector": "j2s6s200_end_effector",
       "mu": 0.7,
       "tau_max": [...],       # optional, [N·m] per actuated joint (pinocchio order);
@@ -16,7 +17,9 @@ Schema (every other key is an error naming it)::
     }
 
 Contact ``position`` is in the parent frame [m]; ``normal`` (world, unit, default +z) is the
-surface normal of the contact.
+surface normal of the contact; optional ``radius`` [m] (default 0) makes ``position`` the
+centre of a sphere (a foot or a prong tip) whose contact is ``centre − radius·normal``
+(see :class:`suf.problem.ContactPoint`).
 """
 
 from __future__ import annotations
@@ -40,7 +43,7 @@ FloatArray = npt.NDArray[np.float64]
 
 _KEYS = {"urdf", "q", "contacts", "end_effector", "mu", "tau_max", "v", "a"}
 _REQUIRED = {"urdf", "q", "contacts", "end_effector", "mu"}
-_CONTACT_KEYS = {"parent", "position", "normal", "name"}
+_CONTACT_KEYS = {"parent", "position", "normal", "name", "radius"}
 
 
 @dataclass(frozen=True)
@@ -133,7 +136,13 @@ def parse_case(data: Any) -> Case:
         name = c.get("name", f"{parent}+{pos.tolist()}")
         if not isinstance(name, str):
             raise SufInputError(f"{where}.name: expected a string")
-        contacts.append(ContactPoint(parent=parent, position_m=pos, normal=normal, name=name))
+        radius = c.get("radius", 0.0)
+        if isinstance(radius, bool) or not isinstance(radius, int | float) or not (
+                math.isfinite(radius) and radius >= 0):
+            raise SufInputError(f"{where}.radius: expected a finite number >= 0 [m], "
+                                f"got {radius!r}")
+        contacts.append(ContactPoint(parent=parent, position_m=pos, normal=normal, name=name,
+                                     radius_m=float(radius)))
     ee = data["end_effector"]
     if not isinstance(ee, str) or not model.existFrame(ee):
         raise SufInputError(f"end_effector: unknown frame {ee!r} in {urdf}")

@@ -27,7 +27,7 @@ import daqp
 import numpy as np
 import numpy.typing as npt
 
-from suf.lp import SupportLP
+from suf.lp import LpOutcome, SupportLP
 from suf.problem import SufProblem
 
 FloatArray = npt.NDArray[np.float64]
@@ -222,3 +222,92 @@ class RayLP:
         dual = -(Y[:, :6] @ self._bu[:6]) - up @ self._bu[6:] - lo @ bl
         ok &= np.abs(-X[:, 0] - dual) <= tol * np.maximum(1.0, np.abs(X[:, 0])) * ymax
         return ok
+
+
+class SupportDaqp:
+    """Support-function LPs ``h(c) = max c·F`` over the RFP with DAQP, each answer certified.
+
+    Same interface as :class:`suf.lp.SupportLP` (``load``, ``support``, ``lp_count``) and
+    the same LP: variables ``(F, λ)``, the 6 base equalities, the friction and torque rows and
+    the box ``|F_i| ≤ force_bound_N``. The constraint matrix is fixed per configuration, only
+    the cost changes, and each LP starts from the previous LP's active set. Every DAQP answer
+    passes the certificate of :class:`RayLP` (primal feasibility, stationarity, multiplier
+    signs, zero duality gap, relative :data:`CERT_TOL`) or is re-solved with HiGHS.
+    """
+
+    def __init__(self) -> None:
+        self.lp_count = 0
+        self.fallbacks = 0
+        self._highs: SupportLP | None = None
+        self._highs_loaded = False
+        self._shape: tuple[int, int] = (0, 0)
+        self._sense = np.zeros(0, dtype=np.int32)
+
+    def load(self, prob: SufProblem) -> None:
+        """Load the constraints of ``prob`` (rows: 6 equalities, 3 box rows, inequalities)."""
+        m = prob.n_lambda
+        p = prob.n_rows
+        nr = 6 + 3 + p
+        A = np.zeros((nr, 3 + m))
+        A[:6, :3] = prob.H
+        A[:6, 3:] = prob.G
+        A[6:9, :3] = np.eye(3)
+        A[9:, :3] = prob.A_F
+        A[9:, 3:] = prob.A_lam
+        B = prob.force_bound_N
+        self._A = A
+        self._bu = np.concatenate([prob.g, [B, B, B], prob.b])
+        self._bl = np.concatenate([prob.g, [-B, -B, -B], np.full(p, -_INF)])
+        self._scale = (1.0 + np.abs(A).max(axis=1)) * (1.0 + np.minimum(np.abs(self._bu), 1e3))
+        if (nr, m) != self._shape:
+            self._sense = np.zeros(nr, dtype=np.int32)
+            self._sense[:6] = _EQ
+        self._shape = (nr, m)
+        self._H = np.zeros((3 + m, 3 + m))
+        self._c = np.zeros(3 + m)
+        self._prob = prob
+        self._highs_loaded = False
+
+    def support(self, c: FloatArray) -> LpOutcome:
+        """Solve ``max c·F`` (c need not be unit; the value is then c·F_opt) [N]."""
+        cost = self._c
+        cost[:3] = -np.asarray(c, dtype=float)
+        cost[3:] = 0.0
+        self.lp_count += 1
+        A = self._A
+        x, _, flag, info = daqp.solve(self._H, cost, A, self._bu, self._bl, self._sense)
+        if flag == 1:
+            y = np.asarray(info["lam"])
+            if _certificate(A, self._bu, self._bl, cost, x, y, self._scale):
+                s = self._sense
+                s[6:] = 0
+                s[6:][y[6:] != 0.0] = _ACTIVE
+                return LpOutcome("optimal", float(-(cost @ x)), np.asarray(x[:3]).copy(),
+                                 np.asarray(x[3:]).copy())
+        self._sense[6:] = 0
+        self.fallbacks += 1
+        if self._highs is None:
+            self._highs = SupportLP()
+        if not self._highs_loaded:
+            self._highs.load(self._prob)
+            self._highs_loaded = True
+        return self._highs.support(c)
+
+
+def _certificate(A: FloatArray, bu: FloatArray, bl: FloatArray, c: FloatArray,
+                 x: FloatArray, y: FloatArray, scale: FloatArray) -> bool:
+    """LP optimality of x for ``min cᵀx, bl ≤ Ax ≤ bu`` with multipliers y (DAQP's signs)."""
+    tol = CERT_TOL
+    r = A @ x
+    if np.any(r - bu > tol * scale) or np.any(bl - r > tol * scale):
+        return False
+    ymax = 1.0 + float(np.abs(y).max())
+    if np.abs(c + A.T @ y).max() > tol * ymax * (1.0 + float(np.abs(c).max())):
+        return False
+    up = y > 0.0
+    lo = y < 0.0
+    if np.any(up & (bu >= _INF)) or np.any(lo & (bl <= -_INF)):
+        return False
+    dual = -(y[up] @ bu[up]) - (y[lo] @ bl[lo])
+    primal = float(c @ x)
+    return bool(abs(primal - dual) <= tol * max(1.0, abs(primal)) * ymax)

@@ -25,7 +25,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial import ConvexHull, QhullError
 
-from suf.lp import SupportLP
+from suf.dense_lp import SupportDaqp
 from suf.problem import SufProblem
 from suf.result import Polytope, SufResult
 
@@ -45,13 +45,16 @@ def _degenerate(method: str, t0: float, lp_count: int, status: str) -> SufResult
 class ExactSolver:
     """Exact SUF (and optionally the whole RFP) by incremental projection.
 
+    The support LPs are solved by :class:`suf.dense_lp.SupportDaqp` (DAQP, certified, HiGHS
+    fallback).
+
     Args:
         rel_tol: certification tolerance relative to max(1 N, facet offset).
         max_lps: safety cap on the number of LPs.
     """
 
     def __init__(self, rel_tol: float = 1e-7, max_lps: int = 5000) -> None:
-        self.lp = SupportLP()
+        self.lp = SupportDaqp()
         self.rel_tol = rel_tol
         self.max_lps = max_lps
 

@@ -8,6 +8,7 @@ radius along base −z, in the base frame), so every number exists once.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from functools import lru_cache
 from typing import Any
 
@@ -54,17 +55,24 @@ def foot_contacts(feet: tuple[str, ...] = FEET) -> tuple[ContactPoint, ...]:
     return tuple(ContactPoint(parent=f, name=f) for f in feet)
 
 
-def wbc_contacts(robot: Any, names: tuple[str, ...]) -> tuple[ContactPoint, ...]:
-    """Contacts in :mod:`wbc.model`'s convention: point contacts at the sphere centres.
+def wbc_contacts(robot: Any, names: Sequence[str],
+                 sphere: bool = True) -> tuple[ContactPoint, ...]:
+    """Contacts on level ground from :mod:`wbc.model`'s frames (foot and prong sphere centres).
 
     Args:
         robot: a ``wbc.model.RobotModel`` (from ``build_model(load_description(...))``).
-        names: feet (``"LF_FOOT"``) and prongs (``"FRONT_PRONG"``).
+        names: feet (``"LF_FOOT"``) and prongs (``"FRONT_PRONG"``), from
+            ``robot.contact_names``.
+        sphere: True (the SUF's convention): the contact is where each sphere touches the
+            ground, ``centre − radius·e_z``, a point of the shank or base at the current
+            configuration. False: a point contact at the sphere centre (the WBC's convention,
+            which moves the line of action of friction forces up by one radius).
 
     Use with ``ProblemBuilder(robot.model, wbc_contacts(robot, names), ee, mu,
-    robot.tau_max_Nm)``. The bench and design of this package still use the URDF ``FOOT``
-    frames and the prong contact points (sphere bottoms); see docs/suf.md.
+    robot.tau_max_Nm)``; :class:`suf.monitor.SufMonitor` does exactly that.
     """
     fids = robot.contact_frame_ids(names)
-    return tuple(ContactPoint(parent=robot.model.frames[f].name, name=n)
-                 for f, n in zip(fids, names, strict=True))
+    return tuple(
+        ContactPoint(parent=robot.model.frames[f].name, name=n,
+                     radius_m=float(robot.contact_radius_m(n)) if sphere else 0.0)
+        for f, n in zip(fids, names, strict=True))

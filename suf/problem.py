@@ -47,12 +47,18 @@ class ContactPoint:
         position_m: Point in the parent frame [m] (zeros: the frame origin itself).
         normal: Unit surface normal in world, pointing from the surface into the robot.
         name: Label used in messages and plots.
+        radius_m: 0 for a point fixed in the parent frame. > 0: the point is the centre of a
+            sphere of this radius [m] (a foot or a prong tip) and the contact is where the
+            sphere touches the surface, ``centre − radius·normal`` (world), taken as a point
+            of the parent body at the current configuration (its Jacobian is
+            ``J_centre + radius·[normal]× J_ω``). Exact for a rigid sphere on a plane.
     """
 
     parent: str
     position_m: FloatArray = field(default_factory=lambda: np.zeros(3))
     normal: FloatArray = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
     name: str = ""
+    radius_m: float = 0.0
 
     def label(self) -> str:
         """Name of the contact for messages."""
@@ -112,6 +118,21 @@ class SufProblem:
         eq = self.H @ F + self.G @ lam - self.g
         ineq = self.A_F @ F + self.A_lam @ lam - self.b
         return bool(np.all(np.abs(eq) <= tol) and np.all(ineq <= tol))
+
+
+def _skew(v: FloatArray) -> FloatArray:
+    """[v]×: the matrix with [v]× w = v × w."""
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def contact_positions(builder: ProblemBuilder, q: FloatArray) -> FloatArray:
+    """World positions [m] of the contact points of ``builder`` at ``q`` (sphere bottoms)."""
+    model, data = builder.model, builder.data
+    pin.framesForwardKinematics(model, data, q)
+    out = np.empty((builder.n_contacts, 3))
+    for i, (fid, c) in enumerate(zip(builder.contact_frames, builder.contacts, strict=True)):
+        out[i] = data.oMf[fid].translation - c.radius_m * np.asarray(c.normal, dtype=float)
+    return out
 
 
 def tangent_basis(normal: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -181,6 +202,8 @@ class ProblemBuilder:
             pos = np.asarray(c.position_m, dtype=float)
             if pos.shape != (3,) or not np.all(np.isfinite(pos)):
                 raise SufInputError(f"contacts[{i}].position: expected 3 finite numbers [m]")
+            if not (np.isfinite(c.radius_m) and c.radius_m >= 0.0):
+                raise SufInputError(f"contacts[{i}].radius: expected a finite radius >= 0 [m]")
             fid = self.model.getFrameId(c.parent)
             if np.any(pos != 0.0):
                 parent = self.model.frames[fid]
@@ -204,6 +227,9 @@ class ProblemBuilder:
             for k, t in enumerate((t1, -t1, t2, -t2)):
                 fr[4 * i + k, 3 * i:3 * i + 3] = t - c * n
         self._fric = fr
+        # Sphere contacts: J_point = J_centre + r [n]x J_omega (all world-aligned).
+        self._sphere = [(i, float(ct.radius_m) * _skew(np.asarray(ct.normal, dtype=float)))
+                        for i, ct in enumerate(self.contacts) if ct.radius_m > 0.0]
         self._Jc = np.zeros((m, self.model.nv))
         self._zero_v = np.zeros(self.model.nv)
 
@@ -231,6 +257,10 @@ class ProblemBuilder:
         for i, fid in enumerate(self.contact_frames):
             Jc[3 * i:3 * i + 3] = pin.getFrameJacobian(
                 model, data, fid, pin.LOCAL_WORLD_ALIGNED)[:3]
+        for i, rn in self._sphere:
+            Jw = pin.getFrameJacobian(model, data, self.contact_frames[i],
+                                      pin.LOCAL_WORLD_ALIGNED)[3:]
+            Jc[3 * i:3 * i + 3] += rn @ Jw
         Je = pin.getFrameJacobian(model, data, self.ee_frame, pin.LOCAL_WORLD_ALIGNED)[:3]
         d = pin.rnea(model, data, q, v, a)
         JcT = Jc.T

@@ -60,9 +60,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    "socketcan)")
     p.add_argument("--channel-prefix", default="", help="socketcan: 'v' for vcan0..")
     p.add_argument("--sim-mode", choices=("lockstep", "realtime"), default="lockstep")
+    p.add_argument("--trial", choices=("full", "stand", "prongs"), default="full",
+                   help="wbc script: the full prong trial, stand only, or lower and stay")
     p.add_argument("--rate", type=float, default=400.0, help="control rate [Hz]")
     p.add_argument("--duration", type=float, default=None, help="controller time [s]")
-    p.add_argument("--controller", choices=("pd", "wbc"), default="pd",
+    p.add_argument("--controller", choices=("pd", "wbc"), default="wbc",
                    help="pd: joint PD stand; wbc: the whole-body controller and its trial")
     p.add_argument("--scenario", type=Path, default=None, help="sim scenario TOML")
     p.add_argument("--summary", type=Path, default=None, help="write a JSON summary here")
@@ -187,12 +189,16 @@ class PdTrial:
         return {"phases": self.phases, "max_abs_tau_ratio": self.max_tau_ratio}
 
 
-def build_trial(desc: RobotDescription, args: argparse.Namespace) -> Any:
+def build_trial(desc: RobotDescription, args: argparse.Namespace,
+                on_finish: Callable[[], None]) -> Any:
     """The controller and trial for ``--controller``."""
     if args.controller == "wbc":
-        from wbc.trial import WbcTrial
+        from wbc.phases import Phase
+        from wbc.trial import ScriptStep, WbcTrial
 
-        return WbcTrial(desc, rate_hz=args.rate)
+        script = {"full": None, "stand": (),
+                  "prongs": (ScriptStep(Phase.STAND, 2.0, "lower"),)}[args.trial]
+        return WbcTrial(desc, rate_hz=args.rate, script=script, on_finish=on_finish)
     return PdTrial(desc)
 
 
@@ -241,7 +247,7 @@ def run(args: argparse.Namespace) -> int:
         logger = can.Logger(str(args.record)) if args.record else None
         driver = ActuatorDriver(desc, buses, frame_logger=logger)
         try:
-            trial = build_trial(desc, args)
+            trial = build_trial(desc, args, on_finish=stop.set)
         except Exception as exc:  # a controller that cannot be built is a config problem
             log.exception("cannot build the controller")
             summary["exit_reason"] = f"config: {exc}"
@@ -252,15 +258,21 @@ def run(args: argparse.Namespace) -> int:
         loop = ControlLoop(driver, trial, args.rate, pacing=pacing,  # type: ignore[arg-type]
                            receive_timeout_s=2.0 if pacing == "bus" else 0.0)
         try:
-            driver.receive(timeout_s=0.5)
-            driver.send(JointCommand.damping(desc.n_joints))
+            state, imu = driver.receive(timeout_s=0.5)
+            if hasattr(trial, "warmup"):
+                trial.warmup(state, imu)
             driver.enable(timeout_s=5.0)
             log.info("actuators enabled; running %s", "until stopped" if args.duration is None
                      else f"for {args.duration} s")
+            finished = getattr(trial, "finished", None)
             loop.run(args.duration, stop)
             if summary["exit_reason"] == "unknown":
-                summary["exit_reason"] = ("duration reached" if args.duration is not None
-                                          else "stopped")
+                summary["exit_reason"] = (
+                    "trial finished" if finished is not None and finished.is_set()
+                    else "duration reached" if args.duration is not None else "stopped")
+            if getattr(trial, "fault", None):
+                summary["exit_reason"] = f"fault: {trial.fault}"
+                code = EXIT_FAULT
         except HalError as exc:
             log.error("runtime fault: %s", exc)
             summary["exit_reason"] = f"fault: {exc}"

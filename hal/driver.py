@@ -187,6 +187,13 @@ class ActuatorDriver:
         self._tau_hi = np.minimum(desc.tau_max_Nm, rng["tau_ff"][1])
         self._kp_hi = min(desc.actuator.kp_max_Nm_rad, rng["kp"][1])
         self._kd_hi = min(desc.actuator.kd_max_Nms_rad, rng["kd"][1])
+        self._lim_lo = np.vstack([self._q_lo, -self._dq_hi, -self._tau_hi, np.zeros(n),
+                                  np.zeros(n)])
+        self._lim_hi = np.vstack([self._q_hi, self._dq_hi, self._tau_hi, np.full(n, self._kp_hi),
+                                  np.full(n, self._kd_hi)])
+        self._clamp_raw = np.zeros((5, n))
+        self._clamp_out = np.zeros((5, n))
+        self._clamp_mode = np.zeros(n, dtype=np.int64)
 
     # ------------------------------------------------------------------ commands
     def clamp(self, cmd: JointCommand) -> JointCommand:
@@ -194,36 +201,34 @@ class ActuatorDriver:
 
         Joints with any non-finite field or an unknown mode get a damping command.
         """
+        mode, vals = self._clamp(cmd)
+        return JointCommand(mode.copy(), *(vals[k].copy() for k in range(5)))
+
+    def _clamp(self, cmd: JointCommand) -> tuple[np.ndarray, np.ndarray]:
+        """Clamp into preallocated buffers: (mode, 5 × n rows q_ref, dq_ref, tau_ff, kp, kd)."""
         if cmd.n != self.n:
             raise ValueError(f"command has {cmd.n} joints, the robot {self.n}")
-        out = cmd.copy()
-        bad = ~(np.isfinite(out.q_ref) & np.isfinite(out.dq_ref) & np.isfinite(out.tau_ff)
-                & np.isfinite(out.kp) & np.isfinite(out.kd))
-        bad |= ~np.isin(out.mode, (JointMode.OFF, JointMode.DAMPING, JointMode.PVT))
+        raw, out, mode = self._clamp_raw, self._clamp_out, self._clamp_mode
+        raw[0] = cmd.q_ref
+        raw[1] = cmd.dq_ref
+        raw[2] = cmd.tau_ff
+        raw[3] = cmd.kp
+        raw[4] = cmd.kd
+        mode[:] = cmd.mode
+        bad = ~np.isfinite(raw).all(axis=0)
+        bad |= (mode < JointMode.OFF) | (mode > JointMode.PVT)
         if bad.any():
             self.counters.nonfinite_commands += int(bad.sum())
-            out.mode[bad] = JointMode.DAMPING
-            out.q_ref[bad] = 0.0
-            out.dq_ref[bad] = 0.0
-            out.tau_ff[bad] = 0.0
-            out.kp[bad] = 0.0
-            out.kd[bad] = STOP_KD_NMS_RAD
-        before = (out.q_ref.copy(), out.dq_ref.copy(), out.tau_ff.copy(), out.kp.copy(),
-                  out.kd.copy())
-        np.clip(out.q_ref, self._q_lo, self._q_hi, out=out.q_ref)
-        np.clip(out.dq_ref, -self._dq_hi, self._dq_hi, out=out.dq_ref)
-        np.clip(out.tau_ff, -self._tau_hi, self._tau_hi, out=out.tau_ff)
-        np.clip(out.kp, 0.0, self._kp_hi, out=out.kp)
-        np.clip(out.kd, 0.0, self._kd_hi, out=out.kd)
-        changed = sum(int(np.count_nonzero(a != b)) for a, b in
-                      zip(before, (out.q_ref, out.dq_ref, out.tau_ff, out.kp, out.kd),
-                          strict=True))
-        self.counters.clamped += changed
-        return out
+            mode[bad] = JointMode.DAMPING
+            raw[:, bad] = 0.0
+            raw[4, bad] = STOP_KD_NMS_RAD
+        np.clip(raw, self._lim_lo, self._lim_hi, out=out)
+        self.counters.clamped += int(np.count_nonzero(raw != out))
+        return mode, out
 
     def send(self, cmd: JointCommand) -> None:
         """Clamp, encode and send one COMMAND frame per actuator (the tick's only send)."""
-        safe = self.clamp(cmd)
+        mode, vals = self._clamp(cmd)
         self._counter = (self._counter + 1) & 0xF
         self._answered[:] = False
         self._sent_once = True
@@ -231,11 +236,13 @@ class ActuatorDriver:
         for b, t in self._waiting_since.items():
             if t == np.inf:
                 self._waiting_since[b] = now
+        modes = mode.tolist()
+        q, dq, tau, kp, kd = vals.tolist()
+        counter = self._counter
+        encode = codec.encode_command
         for i in range(self.n):
             msg = self._msgs[i]
-            msg.data = bytearray(codec.encode_command(
-                int(safe.mode[i]), float(safe.q_ref[i]), float(safe.dq_ref[i]),
-                float(safe.tau_ff[i]), float(safe.kp[i]), float(safe.kd[i]), self._counter))
+            msg.data = bytearray(encode(modes[i], q[i], dq[i], tau[i], kp[i], kd[i], counter))
             msg.timestamp = now
             self._send_msg(self._joint_bus[i], msg)
         self.counters.ticks += 1

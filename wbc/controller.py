@@ -24,6 +24,7 @@ import numpy.typing as npt
 import pinocchio as pin
 
 from hal.types import JointCommand, JointMode
+from wbc.errors import InfeasibleProblem, SolverError
 from wbc.formulation import LevelBuilder, Regularisation
 from wbc.hqp import HqpSolution, HqpSolver
 from wbc.model import RobotModel
@@ -136,6 +137,10 @@ class WholeBodyController:
         self.builder = LevelBuilder(rm.model, rm.tau_max_Nm, rm.desc.friction,
                                     regularisation or Regularisation())
         self.solver = HqpSolver(backend)  # type: ignore[arg-type]
+        # A second backend for a tick whose QP the first could not solve (numerical trouble,
+        # not infeasibility): nothing from the failed solve is used.
+        self.fallback = HqpSolver("proxsuite" if backend == "daqp" else "daqp")
+        self.fallback_solves = 0
         self.joint_kd = joint_kd_Nms_rad
         self._frame_of = {n: rm.contact_frame_ids([n])[0] for n in rm.contact_names}
         self._contacts: dict[tuple[tuple[str, float], ...], tuple[Contact, ...]] = {}
@@ -176,7 +181,13 @@ class WholeBodyController:
             for f, s in targets.swing.items()]
         problem = self.builder.build(data, q, v, contacts, [[ang], [lin], swing, []], terms)
         t2 = time.perf_counter()
-        sol = self.solver.solve(problem)
+        try:
+            sol = self.solver.solve(problem)
+        except InfeasibleProblem:
+            raise
+        except SolverError:
+            self.fallback_solves += 1
+            sol = self.fallback.solve(problem)
         t3 = time.perf_counter()
         errors = {"base_orientation": ang.motion.error if ang.motion else np.zeros(3),
                   "base_position": lin.motion.error if lin.motion else np.zeros(3)}

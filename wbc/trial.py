@@ -142,6 +142,23 @@ class WbcTrial:
             self.on_finish()
 
     # ------------------------------------------------------------------ tick
+    def warmup(self, state: JointState, imu: ImuSample, n: int = 20) -> None:
+        """Run the controller on the current reading before the loop starts (first-call costs
+        of the solvers and pinocchio are paid here, not in the first real-time ticks).
+        """
+        scratch = WholeBodyController(self.rm, 1.0 / self.controller.dt,
+                                      backend="daqp")
+        from wbc.estimator import StateEstimator
+
+        est = StateEstimator(self.rm, 1.0 / self.controller.dt)
+        ph = PhaseManager(self.rm, self.cfg)
+        for k in range(n):
+            try:
+                e = est.update(state, imu, list(ph.contacts), k * self.controller.dt)
+                scratch.compute(e.q, e.v, ph.targets(k * self.controller.dt, e.q, e.v))
+            except Exception:  # warm-up only: the real ticks report errors
+                return
+
     def __call__(self, tick: int, t_s: float, state: JointState, imu: ImuSample,
                  timer: StageTimer) -> JointCommand:
         """Command of one tick (never raises: errors end in the damping command)."""
@@ -189,6 +206,7 @@ class WbcTrial:
                        for e in self.phases.events],
             "controller_fault": self.fault,
             "solver_failures": self.solver_failures,
+            "fallback_solves": self.controller.fallback_solves,
             "max_abs_tau_ratio": self.max_tau_ratio,
             "max_abs_tau_cmd_Nm": self.max_tau_cmd.tolist(),
             "level_status_counts": self.level_status,

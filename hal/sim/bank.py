@@ -12,8 +12,8 @@ the driver and everything above it cannot tell it from hardware. Per control per
 
 Modes: ``lockstep`` advances one period once every enabled actuator has a command newer than the
 last period (or after ``lockstep_timeout_s``; nothing advances before the first command), which
-makes closed loops deterministic; ``realtime`` advances on an absolute wall-clock schedule and
-counts late periods.
+makes closed loops deterministic; ``realtime`` advances on an absolute wall-clock schedule (from
+the first command on: until then the robot hangs in its initial pose) and counts late periods.
 
 An external push (ramp, hold, release) acts on the base; scene objects and fault injection come
 from :class:`BankConfig`. Ground truth (pinocchio q, v, contact forces) is available to
@@ -440,7 +440,6 @@ class SimBank:
             mujoco.mj_step(m, d)
             self.t_s += dt
         self.counters.periods += 1
-        self._fresh[:] = False
         if self.t_s >= self.config.settle_s:
             z = float(d.qpos[ix.qpos_slice.start + 2])
             self.min_base_height_m = min(self.min_base_height_m, z)
@@ -504,6 +503,7 @@ class SimBank:
         while not self._done(duration_s, stop):
             self.poll()
             if self._commands_complete():
+                self._fresh[:] = False
                 self.advance()
                 self.send_states()
                 waited_since = self.clock()
@@ -511,6 +511,7 @@ class SimBank:
             now = self.clock()
             if self._any_command and now - waited_since > cfg.lockstep_timeout_s:
                 self.counters.lockstep_timeouts += 1
+                self._fresh[:] = False
                 self.advance()
                 self.send_states()
                 waited_since = now
@@ -522,22 +523,38 @@ class SimBank:
 
     def _run_realtime(self, duration_s: float | None, stop: threading.Event) -> None:
         period = 1.0 / self.config.control_rate_hz
+        # The robot hangs in its initial pose (as on a crane) until the first command arrives.
+        while not self._any_command and not stop.is_set():
+            self.poll()
+            if not self._any_command:
+                self.send_states()
+                _sleep_until(self.clock() + 0.01, self.clock)
+        # Like the drives, answer each complete command set at once (with the state of the
+        # last physics step); physics advances on the wall-clock schedule meanwhile.
         t0 = self.clock()
         k = 0
+        last_sent = t0
+        next_period = t0 + period
         while not self._done(duration_s, stop):
             self.poll()
-            self.advance()
-            self.send_states()
-            k += 1
-            target = t0 + k * period
             now = self.clock()
-            lateness = now - target
-            if lateness > 0.0:
+            if self._commands_complete():
+                self._fresh[:] = False
+                self.send_states()
+                last_sent = now
+            elif now - last_sent > 0.02:  # nobody commands: keep reporting
+                self.send_states()
+                last_sent = now
+            if now >= next_period:
+                lateness = now - next_period
                 if lateness > period:
                     self.counters.late_periods += 1
                 self.counters.max_lateness_s = max(self.counters.max_lateness_s, lateness)
+                self.advance()
+                k += 1
+                next_period = t0 + k * period
                 continue
-            _sleep_until(target, self.clock)
+            time.sleep(min(max(next_period - now, 0.0), 2e-4))
 
     # ------------------------------------------------------------------ report
     def summary(self) -> dict[str, Any]:

@@ -17,8 +17,8 @@ Interfaces:
     machine from the root namespace, so :func:`open_buses` refuses there). One IPv4 group and
     one UDP port per bus (``239.74.163.<10+i>``, port ``udp_port + i``: Linux delivers every
     group joined on a port to each socket bound to it), receive buffer raised with
-    ``SO_RCVBUFFORCE`` (the default holds only 256 datagrams). Every udp_multicast bus also receives its own frames: the driver and the bank
-    ignore frames of the kind they send themselves.
+    ``SO_RCVBUFFORCE`` (the default holds only 256 datagrams). Every udp_multicast bus also
+    receives its own frames: the driver and the bank ignore frames of the kind they send.
 """
 
 from __future__ import annotations

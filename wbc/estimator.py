@@ -347,7 +347,7 @@ class StateEstimator:
         self._skew = np.zeros((3, 3))
         # (a_x, a_y, a_z) @ _ez = (a_y, −a_x, 0) = a × e_z
         self._ez = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
-        self._tmp3 = np.zeros((nc, 3))
+        self._roll_w = np.zeros((nc, 3))       # rolling velocity of each sphere centre, world
         if self._has_prongs:
             data = rm.new_data()
             pin.framesForwardKinematics(rm.model, data, pin.neutral(rm.model))
@@ -406,15 +406,21 @@ class StateEstimator:
         idx += [j * n + j for j in range(6, n)]
         self._q_idx = np.array(idx, dtype=np.int64)
         self._q_val = np.zeros(len(idx))
+        self._q_dense = np.zeros((n, n))
+        self._n_updates = 0
         self._q_key = (math.nan, False)
         self._c_valid = np.zeros(nc, dtype=bool)
         self._stance = np.zeros(nc, dtype=bool)
         self._usable = np.zeros(nc, dtype=bool)
         self._measured = np.zeros(nc, dtype=bool)
         self._rows_key = b""
+        self._contact_key = b""
+        self._steady = False
+        self._all_fresh = False
+        self._n_use = 0
         self._rows = np.zeros(0, dtype=np.int64)
         self._h = np.zeros((0, n))
-        self._rm_rows = np.zeros(0)
+        self._rm_mat = np.zeros((0, 0))
         self._use_w = np.zeros(nc)
         self._initialized = False
         self._t_prev = math.nan
@@ -452,6 +458,7 @@ class StateEstimator:
         self._imu_last_new_t = -math.inf
         self._last_stamp[:] = -np.inf
         self._c_valid[:] = False
+        self._steady = False
 
     def update(self, joint_state: JointState, imu: ImuSample,
                contacts: Mapping[str, bool] | Sequence[str], t_s: float) -> RobotState:
@@ -493,7 +500,7 @@ class StateEstimator:
         else:
             self._predict(dt, imu_ok)
             ok = self._correct(st)
-            if not ok or not (np.isfinite(self._x).all() and np.isfinite(self._P).all()):
+            if not ok or not math.isfinite(float(self._x.sum()) + float(self._P.sum())):
                 self.resets += 1
                 self._initialize(st)
         self._write_state(st, t)
@@ -532,7 +539,8 @@ class StateEstimator:
         np.not_equal(stamp, self._last_stamp, out=fresh)
         self._last_stamp[:] = stamp
         np.isfinite(q + dq, out=bad)
-        if fresh.all() and bad.all():             # every joint fresh and finite (fast path)
+        self._all_fresh = bool(fresh.all() and bad.all())
+        if self._all_fresh:                       # every joint fresh and finite (fast path)
             self._qj[:] = q
             self._dqj[:] = dq
             self._have_joint[:] = True
@@ -635,11 +643,12 @@ class StateEstimator:
         rot_t = self._rot.T
         np.matmul(r, rot_t, out=self._wr)
         np.matmul(la.reshape(-1, 3), rot_t, out=self._wla.reshape(-1, 3))
-        # leg odometry: v = R(ω_B + ψ_i) × ρ e_z − R(ω_B × r_i + u_i), world [m/s]
-        wla, vm, tmp = self._wla, self._vm, self._tmp3
-        np.matmul(wla[:, 3:], self._ez, out=tmp)
-        tmp *= self._rho_col
-        np.subtract(tmp, wla[:, :3], out=vm)
+        # leg odometry: v = R(ω_B + ψ_i) × ρ e_z − R(ω_B × r_i + u_i), world [m/s]; the first
+        # term is the rolling velocity of the sphere centre
+        wla, vm, roll = self._wla, self._vm, self._roll_w
+        np.matmul(wla[:, 3:], self._ez, out=roll)
+        roll *= self._rho_col
+        np.subtract(roll, wla[:, :3], out=vm)
 
     # ------------------------------------------------------------------ filter
     def _initialize(self, st: RobotState) -> None:
@@ -676,6 +685,8 @@ class StateEstimator:
                     P[ci + k, ci + k] = 1.0
         st.contact_used[:] = use
         st.slip_rejected[:] = False
+        self._steady = False
+        self._rows_key = b""
         self._initialized = True
 
     def _usable_mask(self, st: RobotState) -> None:
@@ -707,15 +718,17 @@ class StateEstimator:
             return
         cfg = self.config
         x, P = self._x, self._P
-        a = self._acc_w if imu_ok else self._zero3
-        # base: constant acceleration input
-        x[0:3] += dt * x[3:6] + (0.5 * dt * dt) * a
-        x[3:6] += dt * a
+        # base: constant acceleration input (scalar arithmetic: cheaper than 6-vector numpy)
+        a0, a1, a2 = self._acc_w.tolist() if imu_ok else (0.0, 0.0, 0.0)
+        p0, p1, p2, v0, v1, v2 = x[:6].tolist()
+        h = 0.5 * dt * dt
+        x[:6] = (p0 + dt * v0 + h * a0, p1 + dt * v1 + h * a1, p2 + dt * v2 + h * a2,
+                 v0 + dt * a0, v1 + dt * a1, v2 + dt * a2)
         # stance points roll with their spheres: c += dt ω_W × ρ e_z (only valid stance points
         # matter; the others are re-initialised before use)
-        wla, xc, rho = self._wla, self._xc, self._radius
-        xc[:, 0] += (dt * rho) * wla[:, 4]
-        xc[:, 1] -= (dt * rho) * wla[:, 3]
+        xc, roll = self._xc, self._roll_w
+        roll *= dt
+        xc += roll
         # P = F P Fᵀ + Q with F = [[I, dt I], [0, I]] on the base block (identity elsewhere)
         P[0:3, :] += dt * P[3:6, :]
         P[:, 0:3] += dt * P[:, 3:6]
@@ -728,12 +741,19 @@ class StateEstimator:
                 qv[4 * k:4 * k + 4] = (sa2 * dt ** 3 / 3.0, sa2 * dt ** 2 / 2.0,
                                        sa2 * dt ** 2 / 2.0, sa2 * dt)
             qv[12:] = cfg.contact_walk_std_m_sqrt_s ** 2 * dt
-        P.flat[self._q_idx] += self._q_val
+            self._q_dense[:] = 0.0
+            self._q_dense.flat[self._q_idx] = qv
+        P += self._q_dense
 
     def _correct(self, st: RobotState) -> bool:
         """Kinematic measurement update; return False if the update failed numerically."""
+        ckey = st.contact.tobytes()
+        if self._steady and self._all_fresh and ckey == self._contact_key \
+                and self._spread_ok(self._n_use):
+            # same stance set as last tick, every joint fresh, no slip: same layout, same flags
+            return self._kalman_update()
+        self._contact_key = ckey
         cfg = self.config
-        x, P = self._x, self._P
         stance = self._stance
         stance[:] = st.contact
         self._c_valid &= stance                   # swing: the point is forgotten
@@ -741,29 +761,34 @@ class StateEstimator:
         use = self._usable
         self._usable_mask(st)                     # all joints stale: only prongs remain
         n_use = int(np.count_nonzero(use))
+        all_usable = n_use == int(np.count_nonzero(stance))
         vm = self._vm
-        if n_use >= 3:                            # slip gate around the per-axis median
+        n_slip = 0
+        if not self._spread_ok(n_use):            # slip gate around the per-axis median
             vs = np.sort(vm[use], axis=0)
-            # every leg within the gate of the median if the spread is below it (fast path)
-            if float((vs[-1] - vs[0]).max()) > cfg.slip_gate_m_s:
-                med = 0.5 * (vs[(n_use - 1) // 2] + vs[n_use // 2])
-                dev = np.abs(vm - med).max(axis=1)
-                slip = use & (dev > cfg.slip_gate_m_s)
-                n_slip = int(np.count_nonzero(slip))
-                if 0 < n_slip < n_use:
-                    st.slip_rejected[:] = slip
-                    self.slip_rejections += n_slip
-                    use &= ~slip
-                    n_use -= n_slip
+            med = 0.5 * (vs[(n_use - 1) // 2] + vs[n_use // 2])
+            dev = np.abs(vm - med).max(axis=1)
+            slip = use & (dev > cfg.slip_gate_m_s)
+            n_slip = int(np.count_nonzero(slip))
+            if 0 < n_slip < n_use:
+                st.slip_rejected[:] = slip
+                self.slip_rejections += n_slip
+                use &= ~slip
+                n_use -= n_slip
+            else:
+                n_slip = 0
         st.contact_used[:] = use
+        self._n_use = n_use
         # a stance point excluded this tick (stale leg, slip) is forgotten: the foot may move
         # meanwhile, so it is re-initialised when the leg is usable again
         self._c_valid &= use
+        self._steady = False
         if n_use == 0:
             return True
         # stance points usable for the first time since touchdown: initialise them
         new = use & ~self._c_valid
-        if new.any():
+        any_new = bool(new.any())
+        if any_new:
             for i in np.flatnonzero(new):
                 self._touchdown(int(i))
         meas = self._measured
@@ -778,23 +803,42 @@ class StateEstimator:
             self._Rm[-3:] = cfg.kin_velocity_std_m_s ** 2 / n_use
             self._rows = np.flatnonzero(self._rowmask)
             self._h = self._H[self._rows]
-            self._rm_rows = self._Rm[self._rows]
+            self._rm_mat = np.diag(self._Rm[self._rows])
             self._use_w = use / float(n_use)
+        # next tick may reuse this layout if nothing changes (see the fast path above)
+        self._steady = all_usable and n_slip == 0 and not any_new
+        return self._kalman_update()
+
+    def _spread_ok(self, n_use: int) -> bool:
+        """Whether every usable leg's velocity is within the slip gate of the others' median.
+
+        True below three legs (no majority to compare with) and, as a cheap sufficient test,
+        when the per-axis spread of the measurements is below the gate.
+        """
+        if n_use < 3:
+            return True
+        vmu = self._vm[self._usable]
+        return float((vmu.max(axis=0) - vmu.min(axis=0)).max()) <= self.config.slip_gate_m_s
+
+    def _kalman_update(self) -> bool:
+        """Batched update with the cached layout (rows, H, R); False if S is not PD."""
+        x, P, vm = self._x, self._P, self._vm
         self._z4[:, :3] = self._wr
         np.dot(self._use_w, vm, out=self._z[-3:])  # the legs' velocities, averaged
         rows, h = self._rows, self._h
         hp = h @ P
         s = hp @ h.T
-        m = s.shape[0]
-        s.flat[::m + 1] += self._rm_rows
+        s += self._rm_mat
         innov = self._z[rows] - h @ x
         _, kt, info = _dposv(s, hp, overwrite_a=1)   # Kᵀ = S⁻¹ H P
         if info != 0:
             return False
         x += innov @ kt
         P -= hp.T @ kt
-        P += P.T
-        P *= 0.5
+        self._n_updates += 1
+        if self._n_updates % 50 == 0:             # rounding asymmetry: cheap to remove now and then
+            P += P.T
+            P *= 0.5
         return True
 
     # ------------------------------------------------------------------ output

@@ -428,3 +428,18 @@ def test_one_leg_stale_on_bus_off_stays_bounded(anymal: RobotDescription) -> Non
     assert r["pos_err_max_mm"] < 30.0                    # the feet slip; x, y drift a little
     after = tr.t > 1.6
     assert tr.used[after, 1].mean() > 0.9                # the leg is back
+
+
+@pytest.mark.slow
+def test_on_prongs_all_six_contacts_measured(anymal: RobotDescription) -> None:
+    """Resting on both prongs and the four feet (joint PD at the on-prongs pose), pushed."""
+    rm = build_model(anymal)
+    push = PushProfile(force_N=(30.0, 0.0, 0.0), start_s=0.8, ramp_s=0.3, hold_s=0.6)
+    tr = run_closed_loop(anymal, 2.2, q_ref=rm.q_on_prongs(), contacts=list(rm.contact_names),
+                         push=push)
+    r = report("on prongs", tr)
+    assert tr.used[tr.t >= 0.5].all()
+    assert r["orient_err_max_deg"] < 0.5
+    assert r["height_err_max_mm"] < 5.0
+    assert r["pos_err_max_mm"] < 10.0
+    assert r["vel_err_rms_m_s"] < 0.05

@@ -176,6 +176,9 @@ class BankCounters:
     tx_errors: int = 0
     lockstep_timeouts: int = 0
     late_periods: int = 0
+    """Realtime: periods that started more than one period after their deadline."""
+    skipped_periods: int = 0
+    """Realtime: periods skipped to resynchronise after a stall (sim time then lags)."""
     max_lateness_s: float = 0.0
     cone_violations: int = 0
     other_contacts: int = 0
@@ -553,6 +556,11 @@ class SimBank:
                 self.advance()
                 k += 1
                 next_period = t0 + k * period
+                behind = int((self.clock() - next_period) // period)
+                if behind > 4:  # a stall: resynchronise instead of running periods back to back
+                    self.counters.skipped_periods += behind
+                    k += behind
+                    next_period = t0 + k * period
                 continue
             time.sleep(min(max(next_period - now, 0.0), 2e-4))
 

@@ -40,7 +40,9 @@ fusion of leg kinematics and IMU", simplified as stated here):
 
     The velocity row is the time derivative of the position row with the rolling contact; it
     uses the encoders' velocity channel (a separate signal) and makes the velocity estimate
-    follow within a tick instead of through the position loop. Optional *flat ground*
+    follow within a tick instead of through the position loop. The legs' velocity rows share
+    one ``H``, so they enter as their average with covariance ``σ_v² / k`` (the same
+    information as ``k`` separate rows, a smaller system to solve). Optional *flat ground*
     (default on, all of the paper's trials are on a flat floor): ``c_i,z = ground + ρ_i`` for
     stance points, which keeps the height absolute instead of drifting.
   - *Slip rejection*: with three or more usable stance contacts, a contact whose kinematic
@@ -68,7 +70,10 @@ Faults (never raise on sensor data; the supervisor reads the flags and decides):
   (:attr:`RobotState.imu_invalid`). Nothing non-finite enters the filter; if the filter itself
   ever became non-finite it is re-initialised (counted in :attr:`StateEstimator.resets`).
 
-Everything is preallocated; :meth:`StateEstimator.update` returns the estimator's own
+Cost: buffers are preallocated; the measurement layout (rows of ``H``, ``R``) is cached and
+reused while the stance set and joint health do not change; ``S = H P Hᵀ + R`` is solved by
+LAPACK ``dposv`` (Cholesky), whose failure (``S`` not positive definite) re-initialises the
+filter like a non-finite state would. :meth:`StateEstimator.update` returns the estimator's own
 :class:`RobotState`, overwritten by the next update (``.copy()`` it to keep it).
 
 Conventions: ``q = [p_WB [m], quat_WB (x, y, z, w), joints [rad]]``, ``v = [v_B [m/s], ω_B

@@ -8,9 +8,9 @@ WebAssembly viewer has drawn the whole recording, then ``Page.captureScreenshot`
 
 Why not ``chromium --screenshot``: it fires at the page's load event, long before the wasm
 viewer has compiled, connected and ingested the data (the picture is the loading screen).
-Readiness here is "the page has a canvas and two consecutive captures ``settle_s`` apart are
-identical" (the viewer follows the stream, so the picture changes until the last row is in),
-bounded by ``timeout_s``.
+Readiness here is "two consecutive captures ``settle_s`` apart are identical and both look
+rendered" (:func:`looks_rendered`: thousands of colours, not one flat page; the viewer follows
+the stream, so the picture changes until the last row is in), bounded by ``timeout_s``.
 
 Rendering: there is no GPU; the viewer runs on WebGL over SwiftShader (ANGLE's software
 renderer, ``--use-angle=swiftshader --enable-unsafe-swiftshader``). With those two flags
@@ -59,6 +59,12 @@ CHROMIUM_FLAGS: tuple[str, ...] = (
     "--enable-unsafe-swiftshader",
     "--hide-scrollbars",
     "--mute-audio",
+    # Nothing leaves the machine: every host name but the loopback fails to resolve, so no
+    # DNS query is made. The web viewer otherwise asks fonts.googleapis.com (Inter font),
+    # api.github.com (latest release), tel.rerun.io (its own usage statistics, separate from
+    # the SDK's) and app.rerun.io (examples manifest).
+    "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1",
+    "--dns-prefetch-disable",
 )
 """Chromium flags: the issue's list plus SwiftShader WebGL (see the module docstring)."""
 
@@ -86,6 +92,9 @@ class ShotReport:
         captures: Captures taken while waiting for the picture to settle.
         settled: True when two consecutive captures were identical (else the timeout hit).
         pids: Every process started (rerun server, chromium), all ended on return.
+        colours: Distinct colours of the picture (see :func:`looks_rendered`).
+        dominant: Fraction of its pixels in the commonest colour.
+        refused_urls: Requests the page tried outside 127.0.0.1 (all failed unresolved).
     """
 
     path: Path
@@ -93,6 +102,9 @@ class ShotReport:
     captures: int
     settled: bool
     pids: list[int] = field(default_factory=list)
+    colours: int = 0
+    dominant: float = 1.0
+    refused_urls: list[str] = field(default_factory=list)
 
 
 def start_group(cmd: Sequence[str], env: dict[str, str],
@@ -182,7 +194,7 @@ def screenshot(rrd: Path, out: Path, *, width: int = 1600, height: int = 900,
                 if on_spawn:
                     on_spawn(browser.pid)
                 ws_url = _devtools_page(profile, browser, timeout_s=30.0)
-                png, captures, settled = asyncio.run(
+                png, captures, settled, external = asyncio.run(
                     _capture_when_settled(ws_url, url, width, height, timeout_s, settle_s))
                 seconds = time.monotonic() - t0
             except ScreenshotError as exc:
@@ -193,7 +205,9 @@ def screenshot(rrd: Path, out: Path, *, width: int = 1600, height: int = 900,
                     stop_group(p)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_bytes(png)
-    return ShotReport(out, seconds, captures, settled, [p.pid for p in procs])
+    colours, dominant = image_stats(png)
+    return ShotReport(out, seconds, captures, settled, [p.pid for p in procs], colours,
+                      dominant, external)
 
 
 def _tail(path: Path, n: int = 1500) -> str:
@@ -237,68 +251,130 @@ def _devtools_page(profile: Path, browser: subprocess.Popen[bytes], timeout_s: f
 
 
 class _Cdp:
-    """Minimal DevTools-protocol client over one page websocket (commands in order)."""
+    """Minimal DevTools-protocol client over one page websocket.
+
+    A reader task dispatches replies to their callers and records the URL of every request
+    the page tries outside 127.0.0.1 (Chromium's host resolver fails them: see
+    :data:`CHROMIUM_FLAGS`).
+    """
 
     def __init__(self, ws: Any) -> None:
         self.ws = ws
         self._id = 0
+        self._waiting: dict[int, asyncio.Future[dict[str, Any]]] = {}
+        self.external: list[str] = []
+        self._reader = asyncio.get_running_loop().create_task(self._read())
+
+    async def _read(self) -> None:
+        try:
+            async for raw in self.ws:
+                msg = json.loads(raw)
+                fut = self._waiting.pop(msg.get("id", -1), None)
+                if fut is not None and not fut.done():
+                    fut.set_result(msg)
+                elif msg.get("method") == "Network.requestWillBeSent":
+                    url = str(msg["params"]["request"]["url"])
+                    host = urllib.parse.urlsplit(url).hostname or ""
+                    if url.startswith(("http", "ws")) and host not in ("127.0.0.1", "localhost"):
+                        self.external.append(url)
+        except Exception as exc:  # connection gone: fail every pending call
+            for fut in self._waiting.values():
+                if not fut.done():
+                    fut.set_exception(ScreenshotError(f"DevTools connection lost: {exc}"))
 
     async def call(self, method: str, params: dict[str, Any] | None = None,
                    timeout_s: float = 60.0) -> dict[str, Any]:
+        """Send one command and wait for its reply [s]."""
         self._id += 1
-        my_id = self._id
-        await self.ws.send(json.dumps({"id": my_id, "method": method, "params": params or {}}))
-        deadline = time.monotonic() + timeout_s
-        while True:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                raise ScreenshotError(f"DevTools {method}: no answer within {timeout_s:.0f} s")
-            try:
-                raw = await asyncio.wait_for(self.ws.recv(), left)
-            except TimeoutError:
-                continue
-            msg = json.loads(raw)
-            if msg.get("id") == my_id:
-                if "error" in msg:
-                    raise ScreenshotError(f"DevTools {method}: {msg['error']}")
-                return dict(msg.get("result", {}))
+        fut: asyncio.Future[dict[str, Any]] = asyncio.get_running_loop().create_future()
+        self._waiting[self._id] = fut
+        await self.ws.send(json.dumps({"id": self._id, "method": method,
+                                       "params": params or {}}))
+        try:
+            msg = await asyncio.wait_for(fut, timeout_s)
+        except TimeoutError:
+            raise ScreenshotError(f"DevTools {method}: no answer within {timeout_s:.0f} s") \
+                from None
+        if "error" in msg:
+            raise ScreenshotError(f"DevTools {method}: {msg['error']}")
+        return dict(msg.get("result", {}))
+
+    def close(self) -> None:
+        """Stop the reader task."""
+        self._reader.cancel()
 
 
 async def _capture_when_settled(ws_url: str, url: str, width: int, height: int,
-                                timeout_s: float, settle_s: float) -> tuple[bytes, int, bool]:
+                                timeout_s: float, settle_s: float
+                                ) -> tuple[bytes, int, bool, list[str]]:
     import websockets
 
     async with websockets.connect(ws_url, max_size=1 << 28, open_timeout=30) as ws:
         cdp = _Cdp(ws)
-        await cdp.call("Emulation.setDeviceMetricsOverride",
-                       {"width": width, "height": height, "deviceScaleFactor": 1,
-                        "mobile": False})
-        await cdp.call("Page.enable")
-        nav = await cdp.call("Page.navigate", {"url": url})
-        if nav.get("errorText"):
-            raise ScreenshotError(f"navigate {url}: {nav['errorText']}")
-        deadline = time.monotonic() + timeout_s
-        while True:  # the wasm app creates its canvas once compiled
-            r = await cdp.call("Runtime.evaluate",
-                               {"expression": "document.querySelector('canvas') !== null",
-                                "returnByValue": True})
-            if r.get("result", {}).get("value") is True:
-                break
-            if time.monotonic() > deadline:
-                raise ScreenshotError(f"the viewer drew no canvas within {timeout_s:.0f} s")
-            await asyncio.sleep(1.0)
-        previous: bytes | None = None
-        captures = 0
-        while True:
-            await asyncio.sleep(settle_s)
-            shot = await cdp.call("Page.captureScreenshot", {"format": "png"}, timeout_s=120)
-            png = base64.b64decode(shot["data"])
-            captures += 1
-            if png == previous:
-                return png, captures, True
-            previous = png
-            if time.monotonic() > deadline:
-                return png, captures, False
+        try:
+            png, captures, settled = await _settle(cdp, url, width, height, timeout_s,
+                                                   settle_s)
+        finally:
+            cdp.close()
+        return png, captures, settled, sorted(set(cdp.external))
+
+
+async def _settle(cdp: _Cdp, url: str, width: int, height: int, timeout_s: float,
+                  settle_s: float) -> tuple[bytes, int, bool]:
+    await cdp.call("Emulation.setDeviceMetricsOverride",
+                   {"width": width, "height": height, "deviceScaleFactor": 1, "mobile": False})
+    await cdp.call("Network.enable")
+    await cdp.call("Page.enable")
+    nav = await cdp.call("Page.navigate", {"url": url})
+    if nav.get("errorText"):
+        raise ScreenshotError(f"navigate {url}: {nav['errorText']}")
+    deadline = time.monotonic() + timeout_s
+    previous: bytes | None = None
+    captures = 0
+    while True:
+        await asyncio.sleep(settle_s)
+        shot = await cdp.call("Page.captureScreenshot", {"format": "png"}, timeout_s=120)
+        png = base64.b64decode(shot["data"])
+        captures += 1
+        rendered = looks_rendered(png)
+        if rendered and png == previous:
+            return png, captures, True
+        previous = png if rendered else None
+        if time.monotonic() > deadline:
+            if not rendered:
+                colors, dominant = image_stats(png)
+                raise ScreenshotError(
+                    f"still a loading screen after {timeout_s:.0f} s ({colors} colours, "
+                    f"{100 * dominant:.0f} % one colour)")
+            return png, captures, False
+
+
+def image_stats(png: bytes) -> tuple[int, float]:
+    """Distinct colours of a PNG and the fraction of its pixels in the commonest colour."""
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    px = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).reshape(-1, 3)
+    packed = (px[:, 0].astype(np.uint32) << 16) | (px[:, 1].astype(np.uint32) << 8) | px[:, 2]
+    _, counts = np.unique(packed, return_counts=True)
+    return int(counts.size), float(counts.max() / packed.size)
+
+
+MIN_COLOURS = 1000
+MAX_DOMINANT = 0.9
+
+
+def looks_rendered(png: bytes) -> bool:
+    """True when a capture shows the viewer's panels, not the blank or loading page.
+
+    The page before the wasm viewer runs is one or two flat colours (measured: 2 colours,
+    94 % one colour); the viewer with a recording has thousands of colours (shaded 3-D,
+    anti-aliased plots and text: about 14 000, at most 70 % one colour).
+    """
+    colors, dominant = image_stats(png)
+    return colors >= MIN_COLOURS and dominant <= MAX_DOMINANT
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -320,7 +396,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"screenshot: {exc}", file=sys.stderr)
         return 1
     print(json.dumps({"path": str(rep.path), "seconds": round(rep.seconds, 1),
-                      "captures": rep.captures, "settled": rep.settled}))
+                      "captures": rep.captures, "settled": rep.settled,
+                      "colours": rep.colours, "dominant": round(rep.dominant, 3),
+                      "refused_urls": rep.refused_urls}))
     return 0
 
 

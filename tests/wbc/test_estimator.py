@@ -315,8 +315,9 @@ def test_update_returns_its_own_state_and_copy_detaches(rm: RobotModel) -> None:
 
 
 # ------------------------------------------------------------------------------ closed loop
-IMU_NOISE = ImuNoiseConfig(gyro_noise_std_rad_s=0.002, accel_noise_std_m_s2=0.05,
-                           orientation_noise_std_rad=0.001)
+IMU_NOISE = ImuNoiseConfig(gyro_noise_std_rad_s=np.full(3, 0.002),
+                           accel_noise_std_m_s2=np.full(3, 0.05),
+                           orientation_noise_std_rad=np.full(3, 0.001))
 
 
 @dataclass

@@ -66,12 +66,17 @@ class WbcTrial:
         estimator: State estimator (default :class:`wbc.estimator.StateEstimator`).
         backend: HQP backend.
         on_finish: Called once when the script has run to its end.
+        supervisor: A :class:`safety.supervisor.Supervisor` (None: one with default
+            thresholds).
+        suf_worker: A started :class:`safety.suf_worker.SufWorker` fed every
+            ``suf_every`` ticks, or None (no SUF in the loop).
     """
 
     def __init__(self, desc: RobotDescription, rate_hz: float = 400.0, *,
                  script: tuple[ScriptStep, ...] | None = None, estimator: Any = None,
                  backend: str = "daqp", phase_config: PhaseConfig | None = None,
-                 on_finish: Callable[[], None] | None = None) -> None:
+                 on_finish: Callable[[], None] | None = None,
+                 supervisor: Any = None, suf_worker: Any = None) -> None:
         self.desc = desc
         self.rm: RobotModel = build_model(desc)
         self.cfg = phase_config or PhaseConfig()
@@ -83,6 +88,14 @@ class WbcTrial:
             estimator = StateEstimator(self.rm, rate_hz)
         self.estimator = estimator
         self.script = list(default_script(self.cfg) if script is None else script)
+        if supervisor is None:
+            from safety.supervisor import Supervisor
+
+            supervisor = Supervisor(desc.joint_names, desc.tau_max_Nm,
+                                    desc.actuator.max_temperature_C)
+        self.supervisor = supervisor
+        self.suf_worker = suf_worker
+        self.suf_every = max(1, round(rate_hz / 50.0))
         self.on_finish = on_finish
         self.finished = threading.Event()
         self.fault: str | None = None
@@ -109,11 +122,29 @@ class WbcTrial:
             return False, "the control loop did not answer in time"
         return bool(box[0]), str(box[1])
 
+    def post(self, what: str) -> None:
+        """Queue a request without waiting for its answer (see :meth:`request`)."""
+        with self._lock:
+            self._requests.append((what, None, []))
+
     def _serve_requests(self, t: float) -> None:
         with self._lock:
             pending, self._requests = self._requests, []
         for what, done, box in pending:
-            if self.fault is not None:
+            if what == "estop":
+                self.supervisor.estop(t)
+                ans = (True, "emergency stop latched: damping")
+            elif what == "damping":
+                self.supervisor.estop(t, who="damping request")
+                ans = (True, "damping latched")
+            elif what == "reset":
+                ans = self.supervisor.reset(t)
+                if ans[0] and self.fault is not None and self.fault.startswith("safety"):
+                    self.fault = None
+            elif what == "status":
+                ans = (True, f"phase {self.phases.phase.value}; fault {self.fault}; "
+                       f"latched {self.supervisor.latched}")
+            elif self.fault is not None:
                 ans = (False, f"controller faulted: {self.fault}")
             else:
                 ans = self.phases.request(what, t)
@@ -143,8 +174,10 @@ class WbcTrial:
 
     # ------------------------------------------------------------------ tick
     def warmup(self, state: JointState, imu: ImuSample, n: int = 20) -> None:
-        """Run the controller on the current reading before the loop starts (first-call costs
-        of the solvers and pinocchio are paid here, not in the first real-time ticks).
+        """Run the controller on the current reading before the loop starts.
+
+        The first-call costs of the solvers and pinocchio are paid here, not in the first
+        real-time ticks.
         """
         scratch = WholeBodyController(self.rm, 1.0 / self.controller.dt,
                                       backend="daqp")
@@ -163,20 +196,31 @@ class WbcTrial:
                  timer: StageTimer) -> JointCommand:
         """Command of one tick (never raises: errors end in the damping command)."""
         n = self.desc.n_joints
-        if self.fault is not None:
+        self._serve_requests(t_s)
+        if self.fault is not None or self.supervisor.latched is not None:
+            # the safe path: still judge the state (reset needs it) but send damping
+            self.supervisor.check(t_s, state, imu, self.last_q, None, self.phases.phase.value)
             return JointCommand.damping(n)
         try:
             t0 = time.perf_counter()
             est = self.estimator.update(state, imu, list(self.phases.contacts), t_s)
             t1 = time.perf_counter()
             timer.record("estimate", t1 - t0)
-            self._serve_requests(t_s)
             self._run_script(t_s)
             forces = self.last.forces_N if self.last is not None else None
             targets = self.phases.targets(t_s, est.q, est.v, forces)
             out = self.controller.compute(est.q, est.v, targets)
             cmd = self.controller.command(out, est.v)
-            timer.record("control", time.perf_counter() - t1)
+            t2 = time.perf_counter()
+            timer.record("control", t2 - t1)
+            suf = None
+            if self.suf_worker is not None:
+                if tick % self.suf_every == 0:
+                    self.suf_worker.submit(est.q, self.phases.contacts, t_s)
+                suf = self.suf_worker.latest()
+            verdict = self.supervisor.check(t_s, state, imu, est.q, out.tau_Nm,
+                                            self.phases.phase.value, suf)
+            timer.record("supervise", time.perf_counter() - t2)
         except (WbcError, ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
             self.solver_failures += 1
             self.fault = f"{type(exc).__name__}: {exc}"
@@ -185,6 +229,15 @@ class WbcTrial:
             return JointCommand.damping(n)
         self.last = out
         self.last_q, self.last_v = est.q.copy(), est.v.copy()
+        if verdict.damping:
+            self.fault = f"safety: {verdict.fault}"
+            log.error("supervisor latched at t = %.3f s: %s", t_s, verdict.fault)
+            self.phases._event(t_s, "fault", self.fault)
+            return JointCommand.damping(n)
+        if verdict.request == "lower" and self.phases.phase is Phase.STAND:
+            ok, _ = self.phases.request("lower", t_s)
+            if ok:
+                self.script = [st for st in self.script if st.when is not Phase.STAND]
         ratio = np.abs(out.tau_Nm) / self.tau_max
         self.max_tau_ratio = max(self.max_tau_ratio, float(ratio.max()))
         np.maximum(self.max_tau_cmd, np.abs(out.tau_Nm), out=self.max_tau_cmd)
@@ -205,6 +258,11 @@ class WbcTrial:
             "events": [{"t_s": round(e.t_s, 4), "kind": e.kind, "message": e.message}
                        for e in self.phases.events],
             "controller_fault": self.fault,
+            "safety_events": [{"t_s": round(e.t_s, 4), "severity": e.severity.name,
+                               "source": e.source, "message": e.message}
+                              for e in self.supervisor.events],
+            "suf_last_N": (None if self.suf_worker is None or self.suf_worker.latest() is None
+                           else finite_or_none(self.suf_worker.latest().suf_N)),
             "solver_failures": self.solver_failures,
             "fallback_solves": self.controller.fallback_solves,
             "max_abs_tau_ratio": self.max_tau_ratio,

@@ -142,3 +142,32 @@ def test_push_rejected_standing_and_on_prongs_knee_torque_lower_on_prongs(anymal
     # after the release the base returns
     end_stand = stand.rows[-1]["q"][:3]
     assert np.linalg.norm(end_stand - stand.rows[int(0.9 * RATE_HZ)]["q"][:3]) < 0.01
+
+
+@pytest.mark.slow
+def test_estop_switches_to_damping_and_stays(anymal) -> None:
+    trial = WbcTrial(anymal, RATE_HZ, script=())
+    with sim_bank_thread(anymal, BankConfig()) as sim:
+        bank = sim.bank
+        drv = ActuatorDriver(anymal, sim.driver_buses, silence_timeout_s=1.0)
+        modes = []
+
+        def handler(tick: int, t: float, st: Any, imu: Any, timer: Any) -> JointCommand:
+            if tick == int(1.0 * RATE_HZ):
+                trial.post("estop")
+            cmd = trial(tick, t, st, imu, timer)
+            modes.append((t, cmd.mode.copy()))
+            return cmd
+
+        loop = ControlLoop(drv, handler, RATE_HZ, pacing="bus", receive_timeout_s=2.0)
+        drv.receive(timeout_s=1.0)
+        drv.enable(timeout_s=2.0)
+        loop.run(2.0)
+        held = bank.actuators._mode.copy()
+    before = [m for t, m in modes if t < 0.99]
+    after = [m for t, m in modes if t >= 1.0]
+    assert all(np.all(m == 2) for m in before)          # PVT: torque control
+    assert all(np.all(m == 1) for m in after)           # DAMPING from the e-stop on
+    assert np.all(held == 1)
+    assert trial.supervisor.latched is not None and "estop" in trial.supervisor.latched
+    assert any(e.source == "estop" for e in trial.supervisor.events)

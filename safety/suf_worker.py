@@ -1,0 +1,149 @@
+"""The SUF worker: computes the Smallest Unrejectable Force beside the control loop.
+
+The control tick hands the latest estimate to :meth:`SufWorker.submit` (never blocks: a single
+slot, the newest wins) and reads :meth:`SufWorker.latest` (the last finished result and its
+time). The worker thread runs at most ``rate_hz`` and is owned by the entry point
+(:meth:`start` / :meth:`stop`). A failing computation is reported as a value (status and
+message), never raised into the loop.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+log = logging.getLogger(__name__)
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class SufSample:
+    """One finished SUF computation.
+
+    Attributes:
+        suf_N: SUF [N] (0 if the robot cannot hold even F = 0; NaN if it failed).
+        direction: Worst force direction, world (unit; zeros if unknown).
+        status: Solver status, or ``error: ...``.
+        t_s: Controller time of the state it was computed at [s].
+        contacts: The stance it was computed for.
+        compute_ms: Time the computation took [ms].
+    """
+
+    suf_N: float
+    direction: FloatArray
+    status: str
+    t_s: float
+    contacts: tuple[str, ...]
+    compute_ms: float
+
+    def age_s(self, now_s: float) -> float:
+        """Age relative to controller time ``now_s`` [s]."""
+        return now_s - self.t_s
+
+
+@dataclass
+class SufWorkerStats:
+    """Counters of the worker."""
+
+    submitted: int = 0
+    computed: int = 0
+    errors: int = 0
+    superseded: int = 0
+    compute_ms: list[float] = field(default_factory=list)
+
+
+class SufWorker:
+    """Background SUF computation with a latest-value slot.
+
+    Args:
+        monitor: A :class:`suf.monitor.SufMonitor` (anything with ``compute(q, contacts)``
+            returning an object with ``suf_N``, ``direction``, ``status``).
+        rate_hz: Upper bound of the computation rate [Hz].
+    """
+
+    def __init__(self, monitor: Any, rate_hz: float = 50.0) -> None:
+        self.monitor = monitor
+        self.period_s = 1.0 / rate_hz
+        self.stats = SufWorkerStats()
+        self._slot: tuple[FloatArray, tuple[str, ...], float] | None = None
+        self._latest: SufSample | None = None
+        self._cv = threading.Condition()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> None:
+        """Start the worker thread (idempotent)."""
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._run, name="suf-worker", daemon=True)
+            self._thread.start()
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        """Stop and join the worker thread (idempotent)."""
+        self._stop.set()
+        with self._cv:
+            self._cv.notify_all()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+            self._thread = None
+
+    def submit(self, q: npt.ArrayLike, contacts: Sequence[str], t_s: float) -> None:
+        """Offer the latest state (copied); never blocks the caller."""
+        item = (np.array(q, dtype=float), tuple(contacts), float(t_s))
+        with self._cv:
+            if self._slot is not None:
+                self.stats.superseded += 1
+            self._slot = item
+            self.stats.submitted += 1
+            self._cv.notify()
+
+    def latest(self) -> SufSample | None:
+        """The last finished computation, or None."""
+        return self._latest
+
+    def compute_now(self, q: npt.ArrayLike, contacts: Sequence[str], t_s: float) -> SufSample:
+        """Compute synchronously (tests, tools); also updates :meth:`latest`."""
+        return self._compute(np.asarray(q, dtype=float), tuple(contacts), t_s)
+
+    def _compute(self, q: FloatArray, contacts: tuple[str, ...], t_s: float) -> SufSample:
+        t0 = time.perf_counter()
+        try:
+            res = self.monitor.compute(q, contacts)
+            sample = SufSample(float(res.suf_N), np.asarray(res.direction, dtype=float),
+                               str(res.status), t_s, contacts,
+                               1e3 * (time.perf_counter() - t0))
+            self.stats.computed += 1
+        except Exception as exc:  # reported as a value: the supervisor treats it as unknown
+            self.stats.errors += 1
+            if self.stats.errors <= 5:
+                log.warning("SUF computation failed: %s", exc)
+            sample = SufSample(math.nan, np.zeros(3), f"error: {exc}", t_s, contacts,
+                               1e3 * (time.perf_counter() - t0))
+        self.stats.compute_ms.append(sample.compute_ms)
+        del self.stats.compute_ms[:-1000]
+        self._latest = sample
+        return sample
+
+    def _run(self) -> None:
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            with self._cv:
+                while self._slot is None and not self._stop.is_set():
+                    self._cv.wait(0.1)
+                item, self._slot = self._slot, None
+            if item is None:
+                continue
+            self._compute(*item)
+            next_t += self.period_s
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                self._stop.wait(delay)
+            else:
+                next_t = time.monotonic()

@@ -1,0 +1,236 @@
+"""The safety supervisor: checks every tick, latches faults, decides to lower onto the prongs.
+
+:meth:`Supervisor.check` runs once per control tick on plain data (the driver's joint state,
+the estimate, the controller's torques, the phase, the latest SUF) and returns a
+:class:`SafetyVerdict`:
+
+* ``damping`` (latched until :meth:`Supervisor.reset`): e-stop; an actuator fault or expired
+  actuator watchdog; actuators silent for longer than ``max_stale_s``; the IMU silent; the
+  torso tilted beyond ``max_tilt_rad`` (falling); a winding above its limit. The control path
+  then sends damping (STYLE: a latched fault swaps in the safe controller).
+* ``request = "lower"`` while standing: the robot is close to being pushed over — its SUF (a
+  push on the torso it cannot resist) fell below ``suf_lower_N``, or the commanded torques used
+  more than ``torque_margin_lower`` of the limits for ``margin_hold_s``. Leaning on the prongs
+  makes it far more robust (the paper's point), so the supervisor asks the phase logic to lower.
+* warnings (events only): SUF below ``suf_warn_N``, temperature within 5 °C of its limit, a
+  stale SUF.
+
+It never raises on bad input: a NaN in the state is itself a fault.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+import numpy.typing as npt
+
+from hal.types import ImuSample, JointState, StatusBits
+from safety.suf_worker import SufSample
+
+FloatArray = npt.NDArray[np.float64]
+
+
+class Severity(IntEnum):
+    """Severity of a safety event."""
+
+    INFO = 0
+    WARN = 1
+    FAULT = 2
+
+
+@dataclass(frozen=True)
+class SafetyEvent:
+    """Something the supervisor noticed (for telemetry and the run summary)."""
+
+    t_s: float
+    severity: Severity
+    source: str
+    message: str
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """Thresholds of the supervisor (SI units).
+
+    Attributes:
+        max_stale_s: An actuator without a valid frame for longer is a fault [s].
+        max_imu_stale_s: The IMU without a sample for longer is a fault [s].
+        max_tilt_rad: Torso tilt (angle between base z and world z) that means falling [rad].
+        suf_warn_N: Warn when the SUF is below this [N].
+        suf_lower_N: Lower onto the prongs when the SUF, while standing, is below this [N].
+        max_suf_age_s: A SUF older than this is not used [s].
+        torque_margin_lower: Lower when max |τ|/τ̄ exceeds this for ``margin_hold_s``.
+        margin_hold_s: [s].
+        temperature_margin_C: Warn this far below the winding limit [°C].
+        startup_grace_s: Staleness is not judged before this controller time [s].
+    """
+
+    max_stale_s: float = 0.05
+    max_imu_stale_s: float = 0.05
+    max_tilt_rad: float = 0.6
+    suf_warn_N: float = 40.0
+    suf_lower_N: float = 20.0
+    max_suf_age_s: float = 0.2
+    torque_margin_lower: float = 0.9
+    margin_hold_s: float = 0.2
+    temperature_margin_C: float = 5.0
+    startup_grace_s: float = 0.05
+
+
+@dataclass
+class SafetyVerdict:
+    """The supervisor's answer for one tick."""
+
+    damping: bool = False
+    request: str | None = None
+    events: list[SafetyEvent] = field(default_factory=list)
+    fault: str | None = None
+
+
+class Supervisor:
+    """Per-tick safety checks with latched faults.
+
+    Args:
+        joint_names: Joint order (for messages).
+        tau_max_Nm: Torque limits [N·m].
+        max_temperature_C: Winding limit [°C].
+        config: Thresholds.
+    """
+
+    def __init__(self, joint_names: tuple[str, ...], tau_max_Nm: npt.ArrayLike,
+                 max_temperature_C: float, config: SafetyConfig | None = None) -> None:
+        self.joint_names = joint_names
+        self.tau_max = np.asarray(tau_max_Nm, dtype=float)
+        self.max_temperature_C = float(max_temperature_C)
+        self.cfg = config or SafetyConfig()
+        self.latched: str | None = None
+        self.estopped_by: str | None = None
+        self.events: list[SafetyEvent] = []
+        self.lower_requests = 0
+        self._margin_since: float | None = None
+        self._warned: set[str] = set()
+
+    # ------------------------------------------------------------------ operator
+    def estop(self, t_s: float, who: str = "operator") -> None:
+        """Latch an emergency stop (damping until :meth:`reset`)."""
+        self.estopped_by = who
+        self._latch(t_s, "estop", f"emergency stop by {who}")
+
+    def reset(self, t_s: float, who: str = "operator") -> tuple[bool, str]:
+        """Clear a latched fault or e-stop (the caller re-enables the actuators)."""
+        if self.latched is None:
+            return False, "nothing latched"
+        self._event(t_s, Severity.INFO, "reset", f"{who} reset: {self.latched}")
+        self.latched = None
+        self.estopped_by = None
+        self._warned.clear()
+        return True, "reset"
+
+    # ------------------------------------------------------------------ checks
+    def _event(self, t: float, sev: Severity, source: str, msg: str) -> SafetyEvent:
+        e = SafetyEvent(t, sev, source, msg)
+        self.events.append(e)
+        del self.events[:-512]
+        return e
+
+    def _latch(self, t: float, source: str, msg: str) -> SafetyEvent:
+        if self.latched is None:
+            self.latched = f"{source}: {msg}"
+        return self._event(t, Severity.FAULT, source, msg)
+
+    def _warn_once(self, t: float, key: str, source: str, msg: str) -> SafetyEvent | None:
+        if key in self._warned:
+            return None
+        self._warned.add(key)
+        return self._event(t, Severity.WARN, source, msg)
+
+    def check(self, t_s: float, state: JointState, imu: ImuSample, q_est: npt.ArrayLike,
+              tau_cmd_Nm: npt.ArrayLike | None, phase: str,
+              suf: SufSample | None = None) -> SafetyVerdict:
+        """Judge one tick; see the module docstring for what leads to what."""
+        cfg = self.cfg
+        v = SafetyVerdict()
+        if self.latched is None:
+            for e in self._faults(t_s, state, imu, np.asarray(q_est, dtype=float)):
+                v.events.append(e)
+        if self.latched is not None:
+            v.damping = True
+            v.fault = self.latched
+            return v
+        # torque margin while standing
+        if tau_cmd_Nm is not None:
+            ratio = float(np.max(np.abs(np.asarray(tau_cmd_Nm, dtype=float)) / self.tau_max))
+            if ratio > cfg.torque_margin_lower:
+                self._margin_since = t_s if self._margin_since is None else self._margin_since
+                if phase == "STAND" and t_s - self._margin_since >= cfg.margin_hold_s:
+                    v.request = "lower"
+                    v.events.append(self._event(
+                        t_s, Severity.WARN, "torque_margin",
+                        f"torques at {100 * ratio:.0f} % of their limits for "
+                        f"{t_s - self._margin_since:.2f} s: lowering onto the prongs"))
+            else:
+                self._margin_since = None
+        # SUF
+        if suf is not None and math.isfinite(suf.suf_N):
+            if suf.age_s(t_s) <= cfg.max_suf_age_s:
+                if suf.suf_N < cfg.suf_lower_N and phase == "STAND":
+                    v.request = "lower"
+                    v.events.append(self._event(
+                        t_s, Severity.WARN, "suf",
+                        f"SUF {suf.suf_N:.1f} N < {cfg.suf_lower_N:.0f} N while standing: "
+                        "lowering onto the prongs"))
+                elif suf.suf_N < cfg.suf_warn_N:
+                    e = self._warn_once(t_s, f"suf_warn_{phase}", "suf",
+                                        f"SUF {suf.suf_N:.1f} N below {cfg.suf_warn_N:.0f} N "
+                                        f"in {phase}")
+                    if e:
+                        v.events.append(e)
+                else:
+                    self._warned.discard(f"suf_warn_{phase}")
+        if v.request is not None:
+            self.lower_requests += 1
+        return v
+
+    def _faults(self, t: float, state: JointState, imu: ImuSample,
+                q: FloatArray) -> list[SafetyEvent]:
+        cfg = self.cfg
+        out: list[SafetyEvent] = []
+        bits = int(StatusBits.FAULT) | int(StatusBits.WATCHDOG)
+        bad = np.flatnonzero(np.asarray(state.status) & bits)
+        if bad.size:
+            names = [self.joint_names[j] for j in bad]
+            out.append(self._latch(t, "actuator", f"fault or watchdog on {names}"))
+        if t >= cfg.startup_grace_s:
+            stale = np.flatnonzero(~(np.asarray(state.age_s) <= cfg.max_stale_s))
+            if stale.size:
+                names = [self.joint_names[j] for j in stale]
+                out.append(self._latch(t, "stale", f"no valid frame for > "
+                                       f"{1e3 * cfg.max_stale_s:.0f} ms from {names}"))
+        if not np.all(np.isfinite(q)) or not np.all(np.isfinite(state.q)):
+            out.append(self._latch(t, "state", "non-finite state estimate or joint position"))
+            return out
+        qx, qy = float(q[3]), float(q[4])
+        # tilt: angle between base z and world z: cos = 1 - 2(qx² + qy²)
+        cos_tilt = 1.0 - 2.0 * (qx * qx + qy * qy)
+        tilt = math.acos(max(-1.0, min(1.0, cos_tilt)))
+        if tilt > cfg.max_tilt_rad:
+            out.append(self._latch(t, "tilt", f"torso tilted {math.degrees(tilt):.0f}° "
+                                   "(falling)"))
+        hot = np.flatnonzero(np.asarray(state.temperature_C) > self.max_temperature_C)
+        if hot.size:
+            out.append(self._latch(t, "temperature",
+                                   f"winding above {self.max_temperature_C:.0f} °C on "
+                                   f"{[self.joint_names[j] for j in hot]}"))
+        else:
+            warm = np.flatnonzero(np.asarray(state.temperature_C) >
+                                  self.max_temperature_C - cfg.temperature_margin_C)
+            if warm.size:
+                e = self._warn_once(t, "warm", "temperature",
+                                    f"windings near their limit on "
+                                    f"{[self.joint_names[j] for j in warm]}")
+                if e:
+                    out.append(e)
+        return out

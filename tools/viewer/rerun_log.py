@@ -55,7 +55,7 @@ def blueprint() -> rrb.Blueprint:
             rrb.Vertical(
                 rrb.Spatial3DView(origin="rfp", name="RFP [N] and SUF sphere"),
                 rrb.TimeSeriesView(origin="thermal", name="Temperatures [°C]"),
-                rrb.TimeSeriesView(origin="can", name="CAN bus load"),
+                rrb.TimeSeriesView(origin="can/bus_load", name="CAN bus load [fraction]"),
             ),
             column_shares=[3, 2, 2],
         ),

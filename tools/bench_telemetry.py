@@ -1,0 +1,602 @@
+"""Benchmark the telemetry path: loop cost, latency, viewer throughput, loop deadline misses.
+
+The loop's deadline misses are compared with the viewer attached, detached and stalled.
+
+Run ``.venv/bin/python tools/bench_telemetry.py`` (a table) or ``... --json`` (the same figures
+as one JSON object on the last line). Every figure is measured when the script runs, on
+loopback, with real Zenoh sessions, a real viewer process and real Rerun recordings:
+
+1. ``loop``: a 400 Hz :class:`wbc.loop.ControlLoop` (absolute deadlines, overrun counting) over
+   a fake bus that returns a fixed state at once (allowed for this benchmark: it measures
+   telemetry's impact on the loop, not the HAL), a handler that spins ``--work-us`` of CPU
+   (stand-in for the whole-body controller), and ``after_tick`` that builds the snapshot with
+   :func:`~tools.telemetry.robot_link.snapshot_from_loop` and calls
+   :meth:`~tools.telemetry.robot_link.RobotLink.publish`. Scenarios, each ``--duration`` s:
+
+   - ``no_telemetry``: ``after_tick`` does nothing (baseline);
+   - ``detached``: publisher running, nobody subscribed;
+   - ``viewer``: the real viewer child (``python -m tools.viewer --rrd``) started by
+     :class:`RobotLink`, recording everything;
+   - ``stalled``: a subscriber process that subscribed and was then frozen (SIGSTOP), so its
+     socket stops reading (TCP back-pressure; the publisher's ``CongestionControl.DROP``);
+   - ``probe``: the latency probe below, attached.
+
+   Per scenario: overruns (ticks ending after their deadline), skipped periods, tick and
+   ``publish`` stage p50/p99/max, the loop thread's cost of building the snapshot and of the
+   enqueue alone (p50/p99/max [µs]), and the publisher's counters (dropped, published).
+2. ``latency``: in the ``probe`` scenario a subscriber process runs the viewer's own pipeline
+   (:class:`~tools.viewer.receiver.TelemetryReceiver` ring channel polled like the viewer,
+   :class:`~tools.viewer.rerun_log.RerunTelemetryLogger` writing an .rrd) and stamps each
+   ``state`` message when decoded and when logged. CLOCK_MONOTONIC is shared by processes, so
+   latency = stamp − enqueue time of that tick; p50/p99/max [ms], first vs second half (a
+   viewer that falls behind shows a growing lag).
+3. ``throughput``: ``--flood-n`` snapshots enqueued at ``--flood-rate`` per second (publisher
+   queue large enough not to drop) into the probe; snapshots logged into Rerun per second of
+   the probe's backlog, and whether any was missed.
+
+The machine is shared (2 cores, other jobs): read p99/max and miss counts as upper bounds; the
+scenarios run back to back, so load from other jobs hits them unevenly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import logging
+import math
+import os
+import platform
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parent.parent
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+import numpy as np  # noqa: E402
+
+MACHINE = f"{platform.node()} {platform.machine()} {os.cpu_count()} cpu"
+TARGET_ENQUEUE_P99_US = 50.0
+TARGET_VIEWER_PER_S = 400.0
+SCENARIOS = ("no_telemetry", "detached", "viewer", "stalled", "probe")
+
+log = logging.getLogger("bench_telemetry")
+
+
+# ---------------------------------------------------------------------------------------------
+# statistics
+
+
+def pct(a: Sequence[float] | np.ndarray, scale: float = 1.0) -> dict[str, float]:
+    """p50, p99 and max of ``a`` times ``scale`` (empty -> NaN)."""
+    x = np.asarray(a, dtype=float) * scale
+    if x.size == 0:
+        return {"p50": math.nan, "p99": math.nan, "max": math.nan, "n": 0}
+    return {"p50": float(np.percentile(x, 50)), "p99": float(np.percentile(x, 99)),
+            "max": float(x.max()), "n": int(x.size)}
+
+
+def within_noise(a: int, b: int) -> bool:
+    """Two miss counts agree within noise: |a − b| ≤ 2·sqrt(a + b) + 2 (Poisson, 2 σ)."""
+    return abs(a - b) <= 2.0 * math.sqrt(a + b) + 2.0
+
+
+# ---------------------------------------------------------------------------------------------
+# the loop under test
+
+
+class FakeBus:
+    """Returns a fixed joint state and IMU sample at once; ``send`` drops the command."""
+
+    def __init__(self, n_joints: int) -> None:
+        from hal.types import ImuSample, JointState
+
+        self.state = JointState.empty(n_joints)
+        self.imu = ImuSample()
+        self.sent = 0
+
+    def receive(self, timeout_s: float = 0.0) -> tuple[Any, Any]:
+        """The fixed state (never waits)."""
+        return self.state, self.imu
+
+    def send(self, cmd: Any) -> None:
+        """Count the command."""
+        self.sent += 1
+
+
+class SpinHandler:
+    """Spins ``work_s`` [s] of CPU per tick (the controller's stand-in), returns damping."""
+
+    def __init__(self, n_joints: int, work_s: float) -> None:
+        from hal.types import JointCommand
+
+        self.cmd = JointCommand.damping(n_joints)
+        self.work_s = work_s
+
+    def __call__(self, tick: int, t_s: float, state: Any, imu: Any, timer: Any) -> Any:
+        """Busy-wait, record it as the control stage."""
+        t0 = time.perf_counter()
+        while time.perf_counter() - t0 < self.work_s:
+            pass
+        timer.record("control", time.perf_counter() - t0)
+        return self.cmd
+
+
+class SnapshotPool:
+    """Synthetic snapshots of one trial cycle, re-stamped by tick (built outside the loop)."""
+
+    def __init__(self, desc: Any, rate_hz: float, n: int = 800) -> None:
+        from tools.telemetry.snapshot import SyntheticTelemetry
+
+        gen = SyntheticTelemetry(desc, rate_hz=rate_hz)
+        self.snaps = [gen.snapshot(k) for k in range(n)]
+
+    def build(self, tick: int, t_s: float, stage_times_s: Mapping[str, float],
+              misses: int) -> Any:
+        """Build tick ``tick``'s snapshot via :func:`snapshot_from_loop` (the integrator's path)."""
+        from tools.telemetry.robot_link import snapshot_from_loop
+
+        s = self.snaps[tick % len(self.snaps)]
+        return snapshot_from_loop(
+            tick=tick, time_s=t_s, phase=s.phase, q=s.q, v=s.v, tau_cmd_Nm=s.tau_cmd_Nm,
+            tau_meas_Nm=s.tau_meas_Nm, temperature_C=s.temperature_C,
+            contact_forces_N=s.contact_forces_N, task_errors=s.task_errors,
+            stage_times_s=stage_times_s, deadline_misses=misses, can_counters=s.can_counters,
+            bus_load=s.bus_load, suf_N=s.suf_N, suf_age_s=s.suf_age_s,
+            suf_direction=s.suf_direction, suf_thresholds_N=s.suf_thresholds_N, rfp=s.rfp,
+            events=s.events)
+
+
+def run_loop(desc: Any, pool: SnapshotPool, link: Any | None, rate_hz: float,
+             duration_s: float, work_s: float) -> dict[str, Any]:
+    """Run the 400 Hz loop once; ``link=None``: no telemetry at all."""
+    from tools.telemetry.robot_link import stage_times_from
+    from wbc.loop import ControlLoop
+
+    n_ticks = round(duration_s * rate_hz)
+    build = np.zeros(n_ticks)
+    enq = np.zeros(n_ticks)
+    enq_at = np.zeros(n_ticks)  # CLOCK_MONOTONIC of each enqueue [s]
+    holder: dict[str, Any] = {}
+
+    def after_tick(tick: int, t_s: float, timer: Any) -> None:
+        if link is None:
+            return
+        t0 = time.perf_counter()
+        snap = pool.build(tick, t_s, stage_times_from(timer),
+                          holder["loop"].stats.overruns)
+        t1 = time.perf_counter()
+        enq_at[tick] = time.monotonic()
+        link.publish(snap)
+        t2 = time.perf_counter()
+        build[tick], enq[tick] = t1 - t0, t2 - t1
+
+    loop = ControlLoop(FakeBus(desc.n_joints), SpinHandler(desc.n_joints, work_s), rate_hz,
+                       pacing="realtime", after_tick=after_tick)
+    holder["loop"] = loop
+    cpu0 = time.process_time()
+    loop.run(duration_s)
+    cpu = time.process_time() - cpu0
+    n = loop.stats.ticks
+    timer = loop.timer
+    tick_ms = timer._buf["tick"][:n] * 1e3  # the loop timer's ring buffer (n < its capacity)
+    pub_ms = timer._buf["publish"][:n] * 1e3
+    out: dict[str, Any] = {
+        "ticks": n, "overruns": loop.stats.overruns, "skipped": loop.stats.skipped,
+        "min_slack_ms": 1e3 * loop.stats.min_slack_s, "tick_ms": pct(tick_ms),
+        "publish_stage_ms": pct(pub_ms), "process_cpu_s": cpu,
+    }
+    if link is not None:
+        out["build_us"] = pct(build[:n], 1e6)
+        out["enqueue_us"] = pct(enq[:n], 1e6)
+    out["_enq_at"] = enq_at[:n]
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# the probe: the viewer's pipeline, stamped (a child process)
+
+
+def probe_main(args: argparse.Namespace) -> int:
+    """Subscribe, log into Rerun like the viewer, stamp each state message; write JSON."""
+    from tools.viewer.rerun_env import prepare_rerun_environment
+
+    state_dir = tempfile.mkdtemp(prefix="prong-bench-rerun-")
+    prepare_rerun_environment(state_dir)
+    import rerun as rr
+    import zenoh
+
+    from hal.description import load_description
+    from tools.telemetry.schema import META_TOPIC
+    from tools.telemetry.zenoh_config import load_config
+    from tools.viewer.receiver import TelemetryReceiver
+    from tools.viewer.rerun_log import RerunTelemetryLogger
+
+    desc = load_description(args.robot)
+    rec = rr.RecordingStream("prong_bench")
+    rec.save(str(args.rrd))
+    logger = RerunTelemetryLogger(rec, desc)
+    logger.log_static()
+    ticks: list[int] = []
+    recv_at: list[float] = []
+    logged_at: list[float] = []
+    final = False
+    conf = load_config(mode="client", connect=[args.connect], listen=[])
+    with zenoh.open(conf) as session:
+        receiver = TelemetryReceiver(session, args.robot, capacity=args.ring)
+        args.ready_file.write_text("ready")
+        last = time.monotonic()
+        while not final and time.monotonic() - last < args.idle_timeout:
+            msgs = receiver.poll(timeout_s=0.05)
+            t_recv = time.monotonic()
+            if msgs:
+                last = t_recv
+            for m in msgs:
+                logger.log(m, receiver.tracker)
+                if m.topic == "state":
+                    ticks.append(m.tick)
+                    recv_at.append(t_recv)
+                    logged_at.append(time.monotonic())
+                elif m.topic == META_TOPIC and m.fields.get("final"):
+                    final = True
+        receiver.close()
+    rec.flush()
+    rec.disconnect()
+    args.out.write_text(json.dumps({"ticks": ticks, "recv_at": recv_at, "logged_at": logged_at,
+                                    "final": final, "summary": receiver.tracker.summary(),
+                                    "logged": logger.logged}))
+    return 0
+
+
+class Probe:
+    """The probe process (own process group), ready when it has subscribed."""
+
+    def __init__(self, endpoint: str, work: Path, robot: str, ring: int,
+                 idle_timeout_s: float = 20.0) -> None:
+        self.out = work / f"probe-{time.monotonic_ns()}.json"
+        ready = self.out.with_suffix(".ready")
+        self.proc = subprocess.Popen(
+            [sys.executable, str(Path(__file__).resolve()), "--_probe", "--connect", endpoint,
+             "--robot", robot, "--out", str(self.out), "--rrd", str(self.out.with_suffix(".rrd")),
+             "--ready-file", str(ready), "--ring", str(ring),
+             "--idle-timeout", str(idle_timeout_s)],
+            cwd=REPO, start_new_session=True, stdin=subprocess.DEVNULL)
+        deadline = time.monotonic() + 90.0
+        while not ready.exists():
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"probe exited with code {self.proc.returncode}")
+            if time.monotonic() > deadline:
+                self.kill()
+                raise TimeoutError("probe did not subscribe within 90 s")
+            time.sleep(0.02)
+
+    def wait(self, timeout_s: float = 60.0) -> dict[str, Any]:
+        """Wait for the probe to finish and return its stamps."""
+        try:
+            self.proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            self.kill()
+            raise
+        return dict(json.loads(self.out.read_text()))
+
+    def kill(self) -> None:
+        """SIGCONT then SIGKILL the probe's process group; reap."""
+        for sig in (signal.SIGCONT, signal.SIGKILL):
+            try:
+                os.killpg(self.proc.pid, sig)
+            except ProcessLookupError:
+                break
+        try:
+            self.proc.wait(10)
+        except subprocess.TimeoutExpired:
+            log.error("probe %d did not die", self.proc.pid)
+
+
+def wait_matching(session: Any, robot: str, timeout_s: float) -> bool:
+    """Wait until a subscriber matches the robot's ``state`` key (or the timeout)."""
+    from tools.telemetry.schema import topic_key
+
+    probe = session.declare_publisher(topic_key(robot, "state"))
+    try:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if probe.matching_status.matching:
+                return True
+            time.sleep(0.02)
+        return False
+    finally:
+        probe.undeclare()
+
+
+# ---------------------------------------------------------------------------------------------
+# sections
+
+
+def scenario(name: str, desc: Any, pool: SnapshotPool, args: argparse.Namespace,
+             work: Path) -> dict[str, Any]:
+    """Run one loop scenario (see the module docstring)."""
+    from tools.telemetry.robot_link import RobotLink
+    from tools.telemetry.zenoh_config import free_tcp_port, tcp_endpoint
+
+    work_s = args.work_us * 1e-6
+    if name == "no_telemetry":
+        r = run_loop(desc, pool, None, args.rate, args.duration, work_s)
+        r.pop("_enq_at")
+        return r
+    endpoint = tcp_endpoint(free_tcp_port())
+    rrd = work / f"{name}.rrd" if name == "viewer" else None
+    link = RobotLink(args.robot, None, [endpoint], None, rrd, description=desc)
+    probe: Probe | None = None
+    try:
+        link.start()
+        if name in ("stalled", "probe"):
+            probe = Probe(endpoint, work, args.robot, args.ring)
+            if not wait_matching(link.session, args.robot, 30.0):
+                raise RuntimeError("probe never matched")
+            if name == "stalled":
+                os.killpg(probe.proc.pid, signal.SIGSTOP)
+        r = run_loop(desc, pool, link, args.rate, args.duration, work_s)
+        enq_at = r.pop("_enq_at")
+        stats = link.stop()
+        r["publisher"] = {k: stats["publisher"][k] for k in
+                          ("enqueued", "processed", "queue_dropped", "put_errors")}
+        r["publisher"]["published_state"] = stats["publisher"]["published"]["state"]
+        if name == "viewer":
+            v = stats["viewer"]
+            s = v["summary"] or {}
+            st = s.get("topics", {}).get("state", {})
+            r["viewer"] = {"exit_code": v["exit_code"], "state_received": st.get("received"),
+                           "state_missed": st.get("missed"),
+                           "rrd_bytes": rrd.stat().st_size if rrd and rrd.exists() else 0}
+        if name == "stalled" and probe is not None:
+            probe.kill()
+            probe = None
+        if name == "probe" and probe is not None:
+            data = probe.wait(60.0)
+            probe = None
+            r["latency"] = latency(enq_at, data)
+    finally:
+        link.stop()
+        if probe is not None:
+            probe.kill()
+    return r
+
+
+def latency(enq_at: np.ndarray, data: Mapping[str, Any]) -> dict[str, Any]:
+    """Enqueue → decoded and enqueue → logged latencies [ms] of the probe's state messages."""
+    ticks = np.asarray(data["ticks"], dtype=int)
+    ok = ticks < len(enq_at)
+    ticks = ticks[ok]
+    recv = np.asarray(data["recv_at"])[ok] - enq_at[ticks]
+    logged = np.asarray(data["logged_at"])[ok] - enq_at[ticks]
+    half = len(ticks) // 2
+    st = data["summary"]["topics"].get("state", {})
+    return {"decoded_ms": pct(recv, 1e3), "logged_ms": pct(logged, 1e3),
+            "logged_first_half_ms": pct(logged[:half], 1e3),
+            "logged_second_half_ms": pct(logged[half:], 1e3),
+            "state_received": st.get("received"), "state_missed": st.get("missed"),
+            "final_received": data["final"]}
+
+
+def throughput(desc: Any, pool: SnapshotPool, args: argparse.Namespace,
+               work: Path) -> dict[str, Any]:
+    """Flood the probe with ``--flood-n`` snapshots at ``--flood-rate`` per second."""
+    from tools.telemetry.publisher import PublisherConfig
+    from tools.telemetry.robot_link import RobotLink
+    from tools.telemetry.zenoh_config import free_tcp_port, tcp_endpoint
+
+    n, nj = args.flood_n, desc.n_joints
+    snaps = [pool.build(k, k / args.rate, {}, 0) for k in range(n)]
+    endpoint = tcp_endpoint(free_tcp_port())
+    link = RobotLink(args.robot, None, [endpoint], None, None, description=desc,
+                     publisher_config=PublisherConfig(queue_length=n + 1,
+                                                      dims=(7 + nj, 6 + nj, nj)))
+    probe: Probe | None = None
+    try:
+        link.start()
+        probe = Probe(endpoint, work, args.robot, ring=max(args.ring, 8 * n))
+        if not wait_matching(link.session, args.robot, 30.0):
+            raise RuntimeError("probe never matched")
+        period = 1.0 / args.flood_rate
+        t0 = time.monotonic()
+        for k, s in enumerate(snaps):
+            link.publish(s)
+            delay = t0 + (k + 1) * period - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+        offered_s = time.monotonic() - t0
+        stats = link.stop()
+        data = probe.wait(120.0)
+        probe = None
+    finally:
+        link.stop()
+        if probe is not None:
+            probe.kill()
+    recv = np.asarray(data["recv_at"])
+    logged = np.asarray(data["logged_at"])
+    st = data["summary"]["topics"].get("state", {})
+    span = float(logged[-1] - recv[0]) if len(logged) > 1 else math.nan
+    # Steady state: snapshots logged per second while the probe had a backlog or kept pace.
+    rate = (len(logged) - 1) / span if span and span > 0 else math.nan
+    return {"offered": n, "offered_per_s": n / offered_s, "publisher_dropped":
+            stats["publisher"]["queue_dropped"], "state_logged": len(logged),
+            "state_missed": st.get("missed"), "logged_per_s": rate,
+            "lag_at_end_ms": 1e3 * float(logged[-1] - (t0 + offered_s)) if len(logged) else
+            math.nan, "meets_target": bool(rate >= TARGET_VIEWER_PER_S and
+                                           st.get("missed", 1) == 0)}
+
+
+def run_benchmark(args: argparse.Namespace) -> dict[str, Any]:
+    """Every section; returns the figures (JSON-able)."""
+    from hal.description import load_description
+
+    desc = load_description(args.robot)
+    t_start = time.perf_counter()
+    res: dict[str, Any] = {
+        "date": datetime.datetime.now().isoformat(timespec="seconds"),
+        "machine": MACHINE, "cpu_count": os.cpu_count(),
+        "load_average_1min_at_start": os.getloadavg()[0],
+        "python": platform.python_version(),
+        "params": {k: v for k, v in vars(args).items()
+                   if k in ("rate", "duration", "work_us", "flood_n", "flood_rate", "ring")},
+    }
+    from importlib.metadata import version
+
+    res["versions"] = {"zenoh": version("eclipse-zenoh"), "rerun": version("rerun-sdk")}
+    pool = SnapshotPool(desc, args.rate)
+    with tempfile.TemporaryDirectory(prefix="prong-bench-tel-") as tmp:
+        work = Path(tmp)
+        res["loop"] = {}
+        for name in args.scenarios:
+            log.info("scenario %s", name)
+            res["loop"][name] = scenario(name, desc, pool, args, work)
+        if "probe" in res["loop"]:
+            res["latency"] = res["loop"]["probe"].pop("latency")
+        if args.flood_n > 0:
+            log.info("throughput")
+            res["throughput"] = throughput(desc, pool, args, work)
+    loop = res["loop"]
+    with_tel = [s for s in loop if s != "no_telemetry"]
+    if with_tel:
+        worst = max(loop[s]["enqueue_us"]["p99"] for s in with_tel)
+        res["enqueue_p99_us_worst"] = worst
+        res["enqueue_meets_target"] = worst <= TARGET_ENQUEUE_P99_US
+    if "detached" in loop:
+        base = loop["detached"]["overruns"]
+        res["misses_equal_within_noise"] = {
+            s: within_noise(loop[s]["overruns"], base) for s in loop if s != "detached"}
+    res["elapsed_s"] = time.perf_counter() - t_start
+    return res
+
+
+# ---------------------------------------------------------------------------------------------
+# output
+
+
+def format_table(r: Mapping[str, Any]) -> str:
+    """Human-readable report of :func:`run_benchmark`'s figures."""
+    p = r["params"]
+    lines = [f"telemetry benchmark, {r['date']}, {r['machine']} (python {r['python']}, zenoh "
+             f"{r['versions']['zenoh']}, rerun {r['versions']['rerun']}; load average at start "
+             f"{r['load_average_1min_at_start']:.1f})",
+             f"loop {p['rate']:g} Hz, {p['duration']:g} s per scenario, {p['work_us']:g} µs "
+             "of controller work per tick", "",
+             "1. loop     overruns skipped  tick p99/max [ms]  publish p99 [ms]  build p99 [µs]"
+             "  enqueue p50/p99/max [µs]  dropped"]
+    for name, s in r["loop"].items():
+        b = s.get("build_us", {})
+        e = s.get("enqueue_us", {})
+        pub = s.get("publisher", {})
+        lines.append(
+            f"   {name:13s} {s['overruns']:5d} {s['skipped']:7d}   {s['tick_ms']['p99']:6.3f} / "
+            f"{s['tick_ms']['max']:6.2f}      {s['publish_stage_ms']['p99']:6.3f}        "
+            + (f"{b['p99']:7.1f}      {e['p50']:5.1f} / {e['p99']:5.1f} / {e['max']:7.1f}"
+               f"   {pub.get('queue_dropped', 0)}" if e else "      -            -"))
+    if "enqueue_p99_us_worst" in r:
+        lines.append(f"   enqueue p99 worst {r['enqueue_p99_us_worst']:.1f} µs (target <= "
+                     f"{TARGET_ENQUEUE_P99_US:g}: "
+                     f"{'met' if r['enqueue_meets_target'] else 'MISSED'})")
+    if "misses_equal_within_noise" in r:
+        lines.append("   overruns equal to detached within noise: " + ", ".join(
+            f"{k} {'yes' if v else 'NO'}" for k, v in r["misses_equal_within_noise"].items()))
+    if "viewer" in r["loop"]:
+        v = r["loop"]["viewer"].get("viewer", {})
+        lines.append(f"   viewer child: state received {v.get('state_received')}, missed "
+                     f"{v.get('state_missed')}, rrd {v.get('rrd_bytes', 0) / 1e6:.1f} MB")
+    if "latency" in r:
+        la = r["latency"]
+        lines += ["", "2. latency enqueue -> viewer (state, loopback, 400 Hz)",
+                  f"   decoded  p50 {la['decoded_ms']['p50']:.2f} ms, p99 "
+                  f"{la['decoded_ms']['p99']:.2f} ms, max {la['decoded_ms']['max']:.1f} ms",
+                  f"   logged   p50 {la['logged_ms']['p50']:.2f} ms, p99 "
+                  f"{la['logged_ms']['p99']:.2f} ms, max {la['logged_ms']['max']:.1f} ms "
+                  f"(first half p50 {la['logged_first_half_ms']['p50']:.2f}, second half "
+                  f"{la['logged_second_half_ms']['p50']:.2f})",
+                  f"   received {la['state_received']}, missed {la['state_missed']}"]
+    if "throughput" in r:
+        t = r["throughput"]
+        lines += ["", f"3. viewer throughput: {t['offered']} snapshots offered at "
+                      f"{t['offered_per_s']:.0f}/s -> {t['logged_per_s']:.0f} logged into Rerun "
+                      f"per s, missed {t['state_missed']}, lag at end {t['lag_at_end_ms']:.0f} ms"
+                      f" (target >= {TARGET_VIEWER_PER_S:g}/s without loss: "
+                      f"{'met' if t['meets_target'] else 'MISSED'})"]
+    lines += ["", f"elapsed {r['elapsed_s']:.1f} s"]
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------------
+# command line
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """Command-line arguments (``--quick``: tiny sizes for a smoke test)."""
+    p = argparse.ArgumentParser(prog="tools/bench_telemetry.py",
+                                description=__doc__.split("\n")[0])
+    p.add_argument("--robot", default="anymal_b")
+    p.add_argument("--json", action="store_true", help="print the figures as one JSON object")
+    p.add_argument("--rate", type=float, default=400.0, help="loop rate [Hz]")
+    p.add_argument("--duration", type=float, default=8.0, help="per scenario [s]")
+    p.add_argument("--work-us", type=float, default=400.0,
+                   help="controller work per tick [µs] (CPU spin)")
+    p.add_argument("--scenarios", default=",".join(SCENARIOS),
+                   help=f"comma-separated subset of {','.join(SCENARIOS)}")
+    p.add_argument("--flood-n", type=int, default=4000, help="throughput: snapshots (0: skip)")
+    p.add_argument("--flood-rate", type=float, default=2000.0,
+                   help="throughput: offered snapshots per s")
+    p.add_argument("--ring", type=int, default=8192, help="probe ring channel [samples]")
+    p.add_argument("--quick", action="store_true", help="tiny sizes (figures not meaningful)")
+    p.add_argument("--_probe", dest="probe", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--connect", default=None, help=argparse.SUPPRESS)
+    p.add_argument("--out", type=Path, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--rrd", type=Path, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--idle-timeout", type=float, default=20.0, help=argparse.SUPPRESS)
+    a = p.parse_args(argv)
+    a.scenarios = [s for s in a.scenarios.split(",") if s]
+    unknown = set(a.scenarios) - set(SCENARIOS)
+    if unknown:
+        p.error(f"--scenarios: unknown {sorted(unknown)} (known: {', '.join(SCENARIOS)})")
+    if a.quick:
+        a.duration = min(a.duration, 0.5)
+        a.flood_n = min(a.flood_n, 200)
+    if not (a.rate > 0 and a.duration > 0 and a.work_us >= 0 and a.flood_rate > 0):
+        p.error("--rate, --duration, --flood-rate must be > 0 and --work-us >= 0")
+    if a.work_us * 1e-6 >= 1.0 / a.rate:
+        p.error(f"--work-us {a.work_us:g} leaves no time in a {1e6 / a.rate:g} µs period")
+    if a.probe and (a.connect is None or a.out is None or a.rrd is None or a.ready_file is None):
+        p.error("--_probe needs --connect, --out, --rrd and --ready-file")
+    return a
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the benchmark (or the probe helper mode) and print the figures."""
+    args = parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    if args.probe:
+        return probe_main(args)
+    res = run_benchmark(args)
+    if args.json:
+        print(json.dumps(res, default=_json_default))
+    else:
+        print(format_table(res))
+    return 0
+
+
+def _json_default(x: Any) -> Any:
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, Path):
+        return str(x)
+    raise TypeError(type(x).__name__)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -37,6 +37,7 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 import can  # noqa: E402
+import numpy as np  # noqa: E402
 
 from hal.description import RobotDescription, load_description  # noqa: E402
 from hal.driver import ActuatorDriver  # noqa: E402
@@ -67,6 +68,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--controller", choices=("pd", "wbc"), default="wbc",
                    help="pd: joint PD stand; wbc: the whole-body controller and its trial")
     p.add_argument("--scenario", type=Path, default=None, help="sim scenario TOML")
+    p.add_argument("--suf-rate", type=float, default=20.0,
+                   help="SUF worker rate [Hz] for the supervisor (0: off)")
     p.add_argument("--summary", type=Path, default=None, help="write a JSON summary here")
     p.add_argument("--record", type=Path, default=None, help="candump log of every frame")
     p.add_argument("--realtime-setup", action="store_true",
@@ -190,7 +193,7 @@ class PdTrial:
 
 
 def build_trial(desc: RobotDescription, args: argparse.Namespace,
-                on_finish: Callable[[], None]) -> Any:
+                on_finish: Callable[[], None], suf_worker: Any = None) -> Any:
     """The controller and trial for ``--controller``."""
     if args.controller == "wbc":
         from wbc.phases import Phase
@@ -198,7 +201,8 @@ def build_trial(desc: RobotDescription, args: argparse.Namespace,
 
         script = {"full": None, "stand": (),
                   "prongs": (ScriptStep(Phase.STAND, 2.0, "lower"),)}[args.trial]
-        return WbcTrial(desc, rate_hz=args.rate, script=script, on_finish=on_finish)
+        return WbcTrial(desc, rate_hz=args.rate, script=script, on_finish=on_finish,
+                        suf_worker=suf_worker)
     return PdTrial(desc)
 
 
@@ -223,6 +227,7 @@ def run(args: argparse.Namespace) -> int:
     sim_thread: SimThread | None = None
     buses: dict[str, can.BusABC] = {}
     driver: ActuatorDriver | None = None
+    suf_worker: Any = None
     try:
         cfg = TransportConfig(args.interface,  # type: ignore[arg-type]
                               channel_prefix=(args.channel_prefix or
@@ -247,7 +252,13 @@ def run(args: argparse.Namespace) -> int:
         logger = can.Logger(str(args.record)) if args.record else None
         driver = ActuatorDriver(desc, buses, frame_logger=logger)
         try:
-            trial = build_trial(desc, args, on_finish=stop.set)
+            if args.controller == "wbc" and args.suf_rate > 0:
+                from safety.suf_worker import SufWorker
+                from suf.monitor import SufMonitor
+                from wbc.model import build_model
+
+                suf_worker = SufWorker(SufMonitor(build_model(desc)), rate_hz=args.suf_rate)
+            trial = build_trial(desc, args, on_finish=stop.set, suf_worker=suf_worker)
         except Exception as exc:  # a controller that cannot be built is a config problem
             log.exception("cannot build the controller")
             summary["exit_reason"] = f"config: {exc}"
@@ -262,6 +273,8 @@ def run(args: argparse.Namespace) -> int:
             if hasattr(trial, "warmup"):
                 trial.warmup(state, imu)
             driver.enable(timeout_s=5.0)
+            if suf_worker is not None:
+                suf_worker.start()
             log.info("actuators enabled; running %s", "until stopped" if args.duration is None
                      else f"for {args.duration} s")
             finished = getattr(trial, "finished", None)
@@ -285,6 +298,12 @@ def run(args: argparse.Namespace) -> int:
             driver.send_stop()
         summary.update(_loop_summary(loop, driver, trial))
     finally:
+        if suf_worker is not None:
+            suf_worker.stop()
+            summary["suf_worker"] = {
+                "computed": suf_worker.stats.computed, "errors": suf_worker.stats.errors,
+                "compute_ms_median": (float(np.median(suf_worker.stats.compute_ms))
+                                      if suf_worker.stats.compute_ms else None)}
         if driver is not None:
             driver.close()
         sim_summary: dict[str, Any] = {}

@@ -67,6 +67,21 @@ from wbc.loop import ControlLoop, StageTimer  # noqa: E402
 from wbc.phases import Phase, PhaseConfig  # noqa: E402
 from wbc.trial import ScriptStep, WbcTrial, default_script  # noqa: E402
 
+LOCKSTEP_STALE_S = 1.0
+"""Staleness limit of the supervisor in these runs [s]: in lockstep the bus waits for the sim's
+physics, so frame ages are wall time of a paused plant (a 50 ms hiccup of this shared machine
+latched the default 50 ms limit); the driver's silence timeout (1 s) is kept instead."""
+
+
+def make_trial(desc: RobotDescription, backend: str,
+               script: tuple[ScriptStep, ...] | None) -> WbcTrial:
+    """The trial with the supervisor's staleness limits set for lockstep pacing."""
+    from safety.supervisor import SafetyConfig, Supervisor
+
+    sup = Supervisor(desc.joint_names, desc.tau_max_Nm, desc.actuator.max_temperature_C,
+                     SafetyConfig(max_stale_s=LOCKSTEP_STALE_S, max_imu_stale_s=LOCKSTEP_STALE_S))
+    return WbcTrial(desc, RATE_HZ, script=script, backend=backend, supervisor=sup)
+
 PHASES = tuple(p.value for p in (Phase.STAND, Phase.LOWER_TO_PRONGS, Phase.ON_PRONGS,
                                  Phase.FREE_FRONT_LEGS, Phase.PLACE_FEET,
                                  Phase.LEAN_FREE_LEFT_LEGS, Phase.RISE))
@@ -233,7 +248,7 @@ def run_closed_loop(desc: RobotDescription, backend: str, seconds: float, *,
         wall_limit_s: Stop after this wall time [s] (None: no limit).
         on_tick: Called as ``on_tick(tick)`` after each tick (memory sampling).
     """
-    trial = WbcTrial(desc, RATE_HZ, script=script, backend=backend)
+    trial = make_trial(desc, backend, script)
     rec_ctrl = _RecordingController(trial.controller, keep_inputs=record)
     trial.controller = rec_ctrl  # type: ignore[assignment]
     rec = Record(backend)
@@ -316,7 +331,7 @@ def closed_loop_figures(rec: Record) -> dict[str, Any]:
 
 def replay_controller(desc: RobotDescription, rec: Record, backend: str) -> dict[str, Any]:
     """Replay the recorded (q, v, targets) through a fresh controller (no sim thread)."""
-    trial = WbcTrial(desc, RATE_HZ, script=(), backend=backend)
+    trial = make_trial(desc, backend, ())
     ctrl = trial.controller
     warm = WholeBodyController(trial.rm, RATE_HZ, backend=backend)
     for q, v, tg in rec.compute_inputs[:50]:  # first-call costs (imports, allocations)
@@ -348,9 +363,11 @@ class _NullTimer:
 
 
 def replay_tick(desc: RobotDescription, rec: Record, backend: str) -> dict[str, Any]:
-    """Replay the recorded bus readings through a fresh WbcTrial (estimator + phases +
-    controller + command), no sim thread; the whole tick without bus I/O."""
-    trial = WbcTrial(desc, RATE_HZ, script=None, backend=backend)
+    """Replay the recorded bus readings through a fresh WbcTrial, no sim thread.
+
+    Estimator, phases, controller, command and supervisor: the whole tick without bus I/O.
+    """
+    trial = make_trial(desc, backend, None)
     rec_ctrl = _RecordingController(trial.controller, keep_inputs=False)
     trial.controller = rec_ctrl  # type: ignore[assignment]
     if rec.readings:
@@ -466,8 +483,10 @@ def rss_mb() -> float:
 
 
 def memory_run(desc: RobotDescription, backend: str, minutes: float) -> dict[str, Any]:
-    """Run the trial repeatedly closed over the sim bank for ``minutes`` of wall time and sample
-    the resident set size every 2 s (nothing per tick is kept)."""
+    """Run the trial repeatedly, closed over the sim bank, for ``minutes`` of wall time.
+
+    The resident set size is sampled every 2 s; nothing per tick is kept.
+    """
     cfg_script = tuple(s for s in default_script(PhaseConfig()) if s.request != "done")
     script = cfg_script * 1000
     samples: list[tuple[float, float]] = []
@@ -613,8 +632,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                         ("estimate", "controller", "control", "tick"))
         sys.stdout.write(f"\nTSID: {json.dumps(res['tsid'])}\n")
         m = res["memory"]
-        sys.stdout.write(f"memory ({m['minutes']} min, {m['backend']}): start {m['rss_start_MB']:.0f}"
-                         f" MB, end {m['rss_end_MB']:.0f} MB, max {m['rss_max_MB']:.0f} MB, "
+        sys.stdout.write(f"memory ({m['minutes']} min, {m['backend']}): start "
+                         f"{m['rss_start_MB']:.0f} MB, end {m['rss_end_MB']:.0f} MB, "
+                         f"max {m['rss_max_MB']:.0f} MB, "
                          f"growth {m['growth_MB_per_min']} MB/min\n")
         sys.stdout.write(f"verdict: {json.dumps(res['verdict'])}\n")
     if args.json:

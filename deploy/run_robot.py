@@ -72,6 +72,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="SUF worker rate [Hz] for the supervisor (0: off)")
     p.add_argument("--summary", type=Path, default=None, help="write a JSON summary here")
     p.add_argument("--record", type=Path, default=None, help="candump log of every frame")
+    p.add_argument("--rrd", type=Path, default=None,
+                   help="record the telemetry (Zenoh -> viewer process -> Rerun) to this .rrd")
+    p.add_argument("--telemetry", action="store_true",
+                   help="publish telemetry and serve operator commands over Zenoh")
+    p.add_argument("--zenoh-config", type=Path, default=None,
+                   help="Zenoh JSON5 of the robot process (default deploy/zenoh/sim.json5)")
+    p.add_argument("--listen", default=None,
+                   help="Zenoh listen endpoint (default: a free tcp/127.0.0.1 port)")
     p.add_argument("--realtime-setup", action="store_true",
                    help="try SCHED_FIFO, CPU affinity and mlockall (reported)")
     p.add_argument("--in-netns", action="store_true", help=argparse.SUPPRESS)
@@ -192,6 +200,86 @@ class PdTrial:
         return {"phases": self.phases, "max_abs_tau_ratio": self.max_tau_ratio}
 
 
+class TelemetryTap:
+    """Builds the tick's telemetry snapshot from the trial, driver and loop; publishes it.
+
+    Runs in the loop thread as ``after_tick``: a few array copies and a non-blocking enqueue.
+    """
+
+    def __init__(self, link: Any, trial: Any, driver: ActuatorDriver, desc: RobotDescription,
+                 loop_ref: list[Any]) -> None:
+        from tools.telemetry.robot_link import can_counters_from, snapshot_from_loop
+
+        self.link, self.trial, self.driver, self.desc = link, trial, driver, desc
+        self.loop_ref = loop_ref
+        self._snap = snapshot_from_loop
+        self._can = can_counters_from
+        self._can_cache: dict[str, int] = {}
+        self._load: dict[str, float] = {}
+        self._n_phase_ev = 0
+        self._n_safety_ev = 0
+        self.errors = 0
+
+    def _events(self) -> list[tuple[str, str, str]]:
+        out: list[tuple[str, str, str]] = []
+        ph = getattr(self.trial, "phases", None)
+        if ph is not None and len(ph.events) != self._n_phase_ev:
+            new = ph.events[self._n_phase_ev:] if len(ph.events) > self._n_phase_ev else []
+            self._n_phase_ev = len(ph.events)
+            out += [("error" if e.kind == "fault" else "info", e.message, "wbc.phases")
+                    for e in new]
+        sup = getattr(self.trial, "supervisor", None)
+        if sup is not None and len(sup.events) != self._n_safety_ev:
+            new = sup.events[self._n_safety_ev:] if len(sup.events) > self._n_safety_ev else []
+            self._n_safety_ev = len(sup.events)
+            sev = {0: "info", 1: "warning", 2: "critical"}
+            out += [(sev[int(e.severity)], e.message, f"safety.{e.source}") for e in new]
+        return out
+
+    def __call__(self, tick: int, t_s: float, timer: StageTimer) -> None:
+        """Publish this tick's snapshot (never raises)."""
+        try:
+            tr, st = self.trial, self.driver.state
+            last = getattr(tr, "last", None)
+            loop = self.loop_ref[0]
+            if tick % 10 == 0:
+                self._can_cache = self._can(self.driver.counters.as_dict())
+                self._load = self.driver.bus_load()
+            suf = tr.suf_worker.latest() if getattr(tr, "suf_worker", None) else None
+            sup = getattr(tr, "supervisor", None)
+            snap = self._snap(
+                tick=tick, time_s=t_s,
+                phase=tr.phases.phase.value if hasattr(tr, "phases") else "STAND",
+                q=getattr(tr, "last_q", np.zeros(7 + self.desc.n_joints)),
+                v=getattr(tr, "last_v", np.zeros(6 + self.desc.n_joints)),
+                tau_cmd_Nm=last.tau_Nm if last is not None else np.zeros(self.desc.n_joints),
+                tau_meas_Nm=st.tau, temperature_C=st.temperature_C,
+                contact_forces_N=last.forces_N if last is not None else None,
+                task_errors=last.task_errors if last is not None else None,
+                stage_times_s={s: timer.last(s) for s in timer.stages},
+                deadline_misses=loop.stats.overruns if loop is not None else 0,
+                can_counters=self._can_cache, bus_load=self._load,
+                suf_N=None if suf is None else suf.suf_N,
+                suf_age_s=np.inf if suf is None else suf.age_s(t_s),
+                suf_direction=None if suf is None else suf.direction,
+                suf_thresholds_N=None if sup is None else {
+                    "warn": sup.cfg.suf_warn_N, "lower": sup.cfg.suf_lower_N},
+                events=self._events())
+            self.link.publish(snap)
+        except Exception:  # telemetry must never stop the robot
+            self.errors += 1
+            if self.errors <= 3:
+                log.exception("telemetry snapshot failed (the loop goes on)")
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
 def build_trial(desc: RobotDescription, args: argparse.Namespace,
                 on_finish: Callable[[], None], suf_worker: Any = None) -> Any:
     """The controller and trial for ``--controller``."""
@@ -228,6 +316,7 @@ def run(args: argparse.Namespace) -> int:
     buses: dict[str, can.BusABC] = {}
     driver: ActuatorDriver | None = None
     suf_worker: Any = None
+    link: Any = None
     try:
         cfg = TransportConfig(args.interface,  # type: ignore[arg-type]
                               channel_prefix=(args.channel_prefix or
@@ -265,9 +354,32 @@ def run(args: argparse.Namespace) -> int:
             return EXIT_CONFIG
         if args.realtime_setup:
             summary["realtime"] = setup_realtime()
+        if args.rrd is not None or args.telemetry:
+            from tools.telemetry.robot_link import RobotLink
+
+            listen = args.listen or f"tcp/127.0.0.1:{_free_port()}"
+            handler = None
+            if hasattr(trial, "request"):
+                def handler(command: str, cargs: dict[str, Any], operator: str
+                            ) -> tuple[bool, str]:
+                    log.info("operator %s: %s %s", operator, command, cargs)
+                    return trial.request(command, timeout_s=1.0)  # type: ignore[no-any-return]
+            link = RobotLink(desc.name, args.zenoh_config, [listen], handler, args.rrd,
+                             description=desc, description_name=str(args.robot))
+            try:
+                link.start()
+            except Exception as exc:
+                print(f"run_robot: telemetry: {exc}", file=sys.stderr)
+                summary["exit_reason"] = f"config: telemetry: {exc}"
+                return EXIT_CONFIG
+            log.info("telemetry on %s%s", listen,
+                     f", recording to {args.rrd}" if args.rrd else "")
         pacing = "bus" if args.sim and args.sim_mode == "lockstep" else "realtime"
+        loop_ref: list[Any] = [None]
+        tap = TelemetryTap(link, trial, driver, desc, loop_ref) if link is not None else None
         loop = ControlLoop(driver, trial, args.rate, pacing=pacing,  # type: ignore[arg-type]
-                           receive_timeout_s=2.0 if pacing == "bus" else 0.0)
+                           receive_timeout_s=2.0 if pacing == "bus" else 0.0, after_tick=tap)
+        loop_ref[0] = loop
         try:
             state, imu = driver.receive(timeout_s=0.5)
             if hasattr(trial, "warmup"):
@@ -298,6 +410,8 @@ def run(args: argparse.Namespace) -> int:
             driver.send_stop()
         summary.update(_loop_summary(loop, driver, trial))
     finally:
+        if link is not None:
+            summary["telemetry"] = link.stop()
         if suf_worker is not None:
             suf_worker.stop()
             summary["suf_worker"] = {

@@ -300,6 +300,8 @@ class ActuatorDriver:
             missed = ~self._answered
             if missed.any():
                 self.counters.lost[missed] += 1
+            self.state.missed[missed] += 1
+            self.state.missed[self._answered] = 0
             self._answered[:] = True  # count each command's loss once
         self._update_health(now)
         np.subtract(now, self.state.stamp_s, out=self.state.age_s)

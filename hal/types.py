@@ -112,6 +112,8 @@ class JointState:
         stamp_s: Receive time of the last valid frame per joint [s] (driver clock).
         age_s: Age of the last valid frame at the time of the read [s]; ``inf`` if none yet.
         counter: Echoed command sequence counter of the last frame.
+        missed: Consecutive commands this actuator has not answered (0: answered the last
+            one). Independent of wall-clock pacing, unlike ``age_s``.
     """
 
     q: FloatArray
@@ -123,6 +125,11 @@ class JointState:
     stamp_s: FloatArray
     age_s: FloatArray
     counter: IntArray
+    missed: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+
+    def __post_init__(self) -> None:
+        if self.missed.shape != self.q.shape:
+            self.missed = np.zeros(self.q.shape[0], dtype=np.int64)
 
     @classmethod
     def empty(cls, n: int) -> JointState:
@@ -139,7 +146,8 @@ class JointState:
         """Deep copy."""
         return JointState(self.q.copy(), self.dq.copy(), self.tau.copy(),
                           self.temperature_C.copy(), self.status.copy(), self.error.copy(),
-                          self.stamp_s.copy(), self.age_s.copy(), self.counter.copy())
+                          self.stamp_s.copy(), self.age_s.copy(), self.counter.copy(),
+                          self.missed.copy())
 
 
 @dataclass

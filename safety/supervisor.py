@@ -5,7 +5,7 @@ the estimate, the controller's torques, the phase, the latest SUF) and returns a
 :class:`SafetyVerdict`:
 
 * ``damping`` (latched until :meth:`Supervisor.reset`): e-stop; an actuator fault or expired
-  actuator watchdog; actuators silent for longer than ``max_stale_s``; the IMU silent; the
+  actuator watchdog; an actuator that missed ``max_missed`` consecutive commands; the
   torso tilted beyond ``max_tilt_rad`` (falling); a winding above its limit. The control path
   then sends damping (STYLE: a latched fault swaps in the safe controller).
 * ``request = "lower"`` while standing: the robot is close to being pushed over — its SUF (a
@@ -56,8 +56,9 @@ class SafetyConfig:
     """Thresholds of the supervisor (SI units).
 
     Attributes:
-        max_stale_s: An actuator without a valid frame for longer is a fault [s].
-        max_imu_stale_s: The IMU without a sample for longer is a fault [s].
+        max_missed: An actuator that has not answered this many consecutive commands is a
+            fault (50 ms at 400 Hz). Counted in commands, not wall time, so a lockstep sim
+            that pauses does not look like a dead actuator.
         max_tilt_rad: Torso tilt (angle between base z and world z) that means falling [rad].
         suf_warn_N: Warn when the SUF is below this [N].
         suf_lower_N: Lower onto the prongs when the SUF, while standing, is below this [N].
@@ -68,8 +69,7 @@ class SafetyConfig:
         startup_grace_s: Staleness is not judged before this controller time [s].
     """
 
-    max_stale_s: float = 0.05
-    max_imu_stale_s: float = 0.05
+    max_missed: int = 20
     max_tilt_rad: float = 0.6
     suf_warn_N: float = 40.0
     suf_lower_N: float = 20.0
@@ -204,11 +204,12 @@ class Supervisor:
             names = [self.joint_names[j] for j in bad]
             out.append(self._latch(t, "actuator", f"fault or watchdog on {names}"))
         if t >= cfg.startup_grace_s:
-            stale = np.flatnonzero(~(np.asarray(state.age_s) <= cfg.max_stale_s))
+            stale = np.flatnonzero((np.asarray(state.missed) >= cfg.max_missed)
+                                   | np.isinf(np.asarray(state.age_s)))
             if stale.size:
                 names = [self.joint_names[j] for j in stale]
-                out.append(self._latch(t, "stale", f"no valid frame for > "
-                                       f"{1e3 * cfg.max_stale_s:.0f} ms from {names}"))
+                out.append(self._latch(t, "stale", f"no answer to the last "
+                                       f"{cfg.max_missed} commands from {names}"))
         if not np.all(np.isfinite(q)) or not np.all(np.isfinite(state.q)):
             out.append(self._latch(t, "state", "non-finite state estimate or joint position"))
             return out

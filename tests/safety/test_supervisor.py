@@ -51,6 +51,9 @@ def test_actuator_fault_latches_damping_until_reset(sup) -> None:
 def test_stale_actuator_is_a_fault(sup) -> None:
     st = fresh()
     st.age_s[7] = 0.2
+    st.missed[7] = 19
+    assert not sup.check(1.0, st, ImuSample(), Q_LEVEL, None, "ON_PRONGS").damping
+    st.missed[7] = 20
     v = sup.check(1.0, st, ImuSample(), Q_LEVEL, None, "ON_PRONGS")
     assert v.damping and "RF_HFE" in v.fault
 

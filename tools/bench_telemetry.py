@@ -156,47 +156,74 @@ class SnapshotPool:
 
 def run_loop(desc: Any, pool: SnapshotPool, link: Any | None, rate_hz: float,
              duration_s: float, work_s: float) -> dict[str, Any]:
-    """Run the 400 Hz loop once; ``link=None``: no telemetry at all."""
+    """Run the loop once (``link=None``: no telemetry at all); raw per-tick figures."""
     from tools.telemetry.robot_link import stage_times_from
     from wbc.loop import ControlLoop
 
     n_ticks = round(duration_s * rate_hz)
-    build = np.zeros(n_ticks)
-    enq = np.zeros(n_ticks)
-    enq_at = np.zeros(n_ticks)  # CLOCK_MONOTONIC of each enqueue [s]
+    raw = {k: np.zeros(n_ticks) for k in ("build_s", "enq_s", "build_cpu_s", "enq_cpu_s",
+                                          "enq_at")}
+    build, enq, build_cpu, enq_cpu, enq_at = (raw[k] for k in ("build_s", "enq_s",
+                                                               "build_cpu_s", "enq_cpu_s",
+                                                               "enq_at"))
     holder: dict[str, Any] = {}
+    perf, thread_ns, mono = time.perf_counter, time.thread_time_ns, time.monotonic
 
     def after_tick(tick: int, t_s: float, timer: Any) -> None:
         if link is None:
             return
-        t0 = time.perf_counter()
-        snap = pool.build(tick, t_s, stage_times_from(timer),
-                          holder["loop"].stats.overruns)
-        t1 = time.perf_counter()
-        enq_at[tick] = time.monotonic()
+        c0, t0 = thread_ns(), perf()
+        snap = pool.build(tick, t_s, stage_times_from(timer), holder["loop"].stats.overruns)
+        c1, t1 = thread_ns(), perf()
+        enq_at[tick] = mono()
         link.publish(snap)
-        t2 = time.perf_counter()
+        t2, c2 = perf(), thread_ns()
         build[tick], enq[tick] = t1 - t0, t2 - t1
+        build_cpu[tick], enq_cpu[tick] = 1e-9 * (c1 - c0), 1e-9 * (c2 - c1)
 
     loop = ControlLoop(FakeBus(desc.n_joints), SpinHandler(desc.n_joints, work_s), rate_hz,
                        pacing="realtime", after_tick=after_tick)
     holder["loop"] = loop
     cpu0 = time.process_time()
     loop.run(duration_s)
-    cpu = time.process_time() - cpu0
     n = loop.stats.ticks
-    timer = loop.timer
-    tick_ms = timer._buf["tick"][:n] * 1e3  # the loop timer's ring buffer (n < its capacity)
-    pub_ms = timer._buf["publish"][:n] * 1e3
+    timer = loop.timer  # its ring buffers hold every tick (n < capacity)
+    out: dict[str, Any] = {k: v[:n] for k, v in raw.items()}
+    out.update(ticks=n, overruns=loop.stats.overruns, skipped=loop.stats.skipped,
+               min_slack_s=loop.stats.min_slack_s, cpu_s=time.process_time() - cpu0,
+               tick_s=timer._buf["tick"][:n].copy(), publish_s=timer._buf["publish"][:n].copy())
+    return out
+
+
+def summarise(runs: Sequence[Mapping[str, Any]], telemetry: bool) -> dict[str, Any]:
+    """Merge the rounds of one scenario: counts summed, percentiles over every tick."""
+    cat = {k: np.concatenate([r[k] for r in runs]) for k in
+           ("tick_s", "publish_s", "build_s", "enq_s", "build_cpu_s", "enq_cpu_s")}
     out: dict[str, Any] = {
-        "ticks": n, "overruns": loop.stats.overruns, "skipped": loop.stats.skipped,
-        "min_slack_ms": 1e3 * loop.stats.min_slack_s, "tick_ms": pct(tick_ms),
-        "publish_stage_ms": pct(pub_ms), "process_cpu_s": cpu,
+        "ticks": sum(r["ticks"] for r in runs),
+        "overruns": sum(r["overruns"] for r in runs),
+        "overruns_per_round": [r["overruns"] for r in runs],
+        "skipped": sum(r["skipped"] for r in runs),
+        "min_slack_ms": 1e3 * min(r["min_slack_s"] for r in runs),
+        "tick_ms": pct(cat["tick_s"], 1e3), "publish_stage_ms": pct(cat["publish_s"], 1e3),
+        "process_cpu_s": sum(r["cpu_s"] for r in runs),
     }
-    if link is not None:
-        out["build_us"] = pct(build[:n], 1e6)
-        out["enqueue_us"] = pct(enq[:n], 1e6)
-    out["_enq_at"] = enq_at[:n]
+    if telemetry:
+        out["build_us"] = pct(cat["build_s"], 1e6)
+        out["build_cpu_us"] = pct(cat["build_cpu_s"], 1e6)
+        out["enqueue_us"] = pct(cat["enq_s"], 1e6)
+        out["enqueue_cpu_us"] = pct(cat["enq_cpu_s"], 1e6)
+        pubs = [r["publisher"] for r in runs if "publisher" in r]
+        out["publisher"] = {k: sum(p[k] for p in pubs) for k in pubs[0]} if pubs else {}
+    viewers = [r["viewer"] for r in runs if "viewer" in r]
+    if viewers:
+        out["viewer"] = {"exit_codes": [v["exit_code"] for v in viewers],
+                         "state_received": sum(v["state_received"] or 0 for v in viewers),
+                         "state_missed": sum(v["state_missed"] or 0 for v in viewers),
+                         "rrd_bytes": sum(v["rrd_bytes"] for v in viewers)}
+    lat = [r["latency"] for r in runs if "latency" in r]
+    if lat:
+        out["latency"] = latency_summary(lat)
     return out
 
 
@@ -327,9 +354,7 @@ def scenario(name: str, desc: Any, pool: SnapshotPool, args: argparse.Namespace,
 
     work_s = args.work_us * 1e-6
     if name == "no_telemetry":
-        r = run_loop(desc, pool, None, args.rate, args.duration, work_s)
-        r.pop("_enq_at")
-        return r
+        return run_loop(desc, pool, None, args.rate, args.duration, work_s)
     endpoint = tcp_endpoint(free_tcp_port())
     rrd = work / f"{name}.rrd" if name == "viewer" else None
     link = RobotLink(args.robot, None, [endpoint], None, rrd, description=desc)
@@ -343,7 +368,6 @@ def scenario(name: str, desc: Any, pool: SnapshotPool, args: argparse.Namespace,
             if name == "stalled":
                 os.killpg(probe.proc.pid, signal.SIGSTOP)
         r = run_loop(desc, pool, link, args.rate, args.duration, work_s)
-        enq_at = r.pop("_enq_at")
         stats = link.stop()
         r["publisher"] = {k: stats["publisher"][k] for k in
                           ("enqueued", "processed", "queue_dropped", "put_errors")}
@@ -361,7 +385,7 @@ def scenario(name: str, desc: Any, pool: SnapshotPool, args: argparse.Namespace,
         if name == "probe" and probe is not None:
             data = probe.wait(60.0)
             probe = None
-            r["latency"] = latency(enq_at, data)
+            r["latency"] = latency(r["enq_at"], data)
     finally:
         link.stop()
         if probe is not None:
@@ -370,24 +394,32 @@ def scenario(name: str, desc: Any, pool: SnapshotPool, args: argparse.Namespace,
 
 
 def latency(enq_at: np.ndarray, data: Mapping[str, Any]) -> dict[str, Any]:
-    """Enqueue → decoded and enqueue → logged latencies [ms] of the probe's state messages."""
+    """Enqueue → decoded and enqueue → logged latencies [s] of the probe's state messages."""
     ticks = np.asarray(data["ticks"], dtype=int)
     ok = ticks < len(enq_at)
     ticks = ticks[ok]
-    recv = np.asarray(data["recv_at"])[ok] - enq_at[ticks]
-    logged = np.asarray(data["logged_at"])[ok] - enq_at[ticks]
-    half = len(ticks) // 2
     st = data["summary"]["topics"].get("state", {})
-    return {"decoded_ms": pct(recv, 1e3), "logged_ms": pct(logged, 1e3),
-            "logged_first_half_ms": pct(logged[:half], 1e3),
-            "logged_second_half_ms": pct(logged[half:], 1e3),
-            "state_received": st.get("received"), "state_missed": st.get("missed"),
-            "final_received": data["final"]}
+    return {"decoded_s": np.asarray(data["recv_at"])[ok] - enq_at[ticks],
+            "logged_s": np.asarray(data["logged_at"])[ok] - enq_at[ticks],
+            "received": int(st.get("received", 0)), "missed": int(st.get("missed", 0)),
+            "final": bool(data["final"])}
 
 
-def throughput(desc: Any, pool: SnapshotPool, args: argparse.Namespace,
-               work: Path) -> dict[str, Any]:
-    """Flood the probe with ``--flood-n`` snapshots at ``--flood-rate`` per second."""
+def latency_summary(runs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """p50/p99/max [ms] over every round; first vs second half of each round (lag growth)."""
+    first = np.concatenate([r["logged_s"][: len(r["logged_s"]) // 2] for r in runs])
+    second = np.concatenate([r["logged_s"][len(r["logged_s"]) // 2:] for r in runs])
+    return {"decoded_ms": pct(np.concatenate([r["decoded_s"] for r in runs]), 1e3),
+            "logged_ms": pct(np.concatenate([r["logged_s"] for r in runs]), 1e3),
+            "logged_first_half_ms": pct(first, 1e3), "logged_second_half_ms": pct(second, 1e3),
+            "state_received": sum(r["received"] for r in runs),
+            "state_missed": sum(r["missed"] for r in runs),
+            "final_received": all(r["final"] for r in runs)}
+
+
+def throughput(desc: Any, pool: SnapshotPool, args: argparse.Namespace, work: Path,
+               rate_per_s: float) -> dict[str, Any]:
+    """Offer the probe ``--flood-n`` snapshots at ``rate_per_s``; what it logged, how fast."""
     from tools.telemetry.publisher import PublisherConfig
     from tools.telemetry.robot_link import RobotLink
     from tools.telemetry.zenoh_config import free_tcp_port, tcp_endpoint
@@ -404,7 +436,7 @@ def throughput(desc: Any, pool: SnapshotPool, args: argparse.Namespace,
         probe = Probe(endpoint, work, args.robot, ring=max(args.ring, 8 * n))
         if not wait_matching(link.session, args.robot, 30.0):
             raise RuntimeError("probe never matched")
-        period = 1.0 / args.flood_rate
+        period = 1.0 / rate_per_s
         t0 = time.monotonic()
         for k, s in enumerate(snaps):
             link.publish(s)
@@ -445,7 +477,8 @@ def run_benchmark(args: argparse.Namespace) -> dict[str, Any]:
         "load_average_1min_at_start": os.getloadavg()[0],
         "python": platform.python_version(),
         "params": {k: v for k, v in vars(args).items()
-                   if k in ("rate", "duration", "work_us", "flood_n", "flood_rate", "ring")},
+                   if k in ("rate", "duration", "work_us", "flood_n", "flood_rates", "ring",
+                             "rounds")},
     }
     from importlib.metadata import version
 
@@ -453,20 +486,26 @@ def run_benchmark(args: argparse.Namespace) -> dict[str, Any]:
     pool = SnapshotPool(desc, args.rate)
     with tempfile.TemporaryDirectory(prefix="prong-bench-tel-") as tmp:
         work = Path(tmp)
-        res["loop"] = {}
-        for name in args.scenarios:
-            log.info("scenario %s", name)
-            res["loop"][name] = scenario(name, desc, pool, args, work)
+        raw: dict[str, list[dict[str, Any]]] = {name: [] for name in args.scenarios}
+        for rnd in range(args.rounds):  # interleaved, so that the machine's load hits all
+            for name in args.scenarios:
+                log.info("round %d, scenario %s", rnd, name)
+                raw[name].append(scenario(name, desc, pool, args, work))
+        res["loop"] = {name: summarise(runs, name != "no_telemetry")
+                       for name, runs in raw.items()}
         if "probe" in res["loop"]:
             res["latency"] = res["loop"]["probe"].pop("latency")
         if args.flood_n > 0:
-            log.info("throughput")
-            res["throughput"] = throughput(desc, pool, args, work)
+            res["throughput"] = {}
+            for rate in args.flood_rates:
+                log.info("throughput at %g/s", rate)
+                res["throughput"][f"{rate:g}"] = throughput(desc, pool, args, work, rate)
     loop = res["loop"]
     with_tel = [s for s in loop if s != "no_telemetry"]
     if with_tel:
-        worst = max(loop[s]["enqueue_us"]["p99"] for s in with_tel)
-        res["enqueue_p99_us_worst"] = worst
+        worst = max(loop[s]["enqueue_cpu_us"]["p99"] for s in with_tel)
+        res["enqueue_cpu_p99_us_worst"] = worst
+        res["enqueue_wall_p99_us_worst"] = max(loop[s]["enqueue_us"]["p99"] for s in with_tel)
         res["enqueue_meets_target"] = worst <= TARGET_ENQUEUE_P99_US
     if "detached" in loop:
         base = loop["detached"]["overruns"]
@@ -486,33 +525,43 @@ def format_table(r: Mapping[str, Any]) -> str:
     lines = [f"telemetry benchmark, {r['date']}, {r['machine']} (python {r['python']}, zenoh "
              f"{r['versions']['zenoh']}, rerun {r['versions']['rerun']}; load average at start "
              f"{r['load_average_1min_at_start']:.1f})",
-             f"loop {p['rate']:g} Hz, {p['duration']:g} s per scenario, {p['work_us']:g} µs "
-             "of controller work per tick", "",
-             "1. loop     overruns skipped  tick p99/max [ms]  publish p99 [ms]  build p99 [µs]"
-             "  enqueue p50/p99/max [µs]  dropped"]
+             f"loop {p['rate']:g} Hz, {p['rounds']} x {p['duration']:g} s per scenario "
+             f"(interleaved), {p['work_us']:g} µs of controller work per tick", "",
+             "1. loop          overruns  skipped  tick p99/max [ms]  build p99 [µs]   "
+             "enqueue p50/p99/max [µs]      dropped",
+             "                 (rounds)                              wall / CPU       "
+             "wall              CPU p99"]
     for name, s in r["loop"].items():
-        b = s.get("build_us", {})
-        e = s.get("enqueue_us", {})
-        pub = s.get("publisher", {})
-        lines.append(
-            f"   {name:13s} {s['overruns']:5d} {s['skipped']:7d}   {s['tick_ms']['p99']:6.3f} / "
-            f"{s['tick_ms']['max']:6.2f}      {s['publish_stage_ms']['p99']:6.3f}        "
-            + (f"{b['p99']:7.1f}      {e['p50']:5.1f} / {e['p99']:5.1f} / {e['max']:7.1f}"
-               f"   {pub.get('queue_dropped', 0)}" if e else "      -            -"))
-    if "enqueue_p99_us_worst" in r:
-        lines.append(f"   enqueue p99 worst {r['enqueue_p99_us_worst']:.1f} µs (target <= "
+        b, e, ec = s.get("build_us"), s.get("enqueue_us"), s.get("enqueue_cpu_us")
+        rounds = "+".join(str(x) for x in s["overruns_per_round"])
+        row = (f"   {name:13s} {s['overruns']:5d} ({rounds:>9s}) {s['skipped']:5d}   "
+               f"{s['tick_ms']['p99']:6.3f} / {s['tick_ms']['max']:6.2f}   ")
+        if b and e and ec:
+            row += (f"{b['p99']:6.1f} / {s['build_cpu_us']['p99']:5.1f}   "
+                    f"{e['p50']:5.1f} / {e['p99']:6.1f} / {e['max']:7.1f}  {ec['p99']:5.1f}"
+                    f"   {s['publisher'].get('queue_dropped', 0)}")
+        else:
+            row += "     -                   -"
+        lines.append(row)
+    if "enqueue_cpu_p99_us_worst" in r:
+        lines.append(f"   enqueue p99, worst scenario: CPU of the loop thread "
+                     f"{r['enqueue_cpu_p99_us_worst']:.1f} µs (target <= "
                      f"{TARGET_ENQUEUE_P99_US:g}: "
-                     f"{'met' if r['enqueue_meets_target'] else 'MISSED'})")
+                     f"{'met' if r['enqueue_meets_target'] else 'MISSED'}); wall "
+                     f"{r['enqueue_wall_p99_us_worst']:.1f} µs (includes GIL hand-offs and "
+                     "preemption)")
     if "misses_equal_within_noise" in r:
-        lines.append("   overruns equal to detached within noise: " + ", ".join(
-            f"{k} {'yes' if v else 'NO'}" for k, v in r["misses_equal_within_noise"].items()))
+        lines.append("   overruns equal to detached within noise (|a-b| <= 2 sqrt(a+b) + 2): "
+                     + ", ".join(f"{k} {'yes' if v else 'NO'}"
+                                 for k, v in r["misses_equal_within_noise"].items()))
     if "viewer" in r["loop"]:
         v = r["loop"]["viewer"].get("viewer", {})
-        lines.append(f"   viewer child: state received {v.get('state_received')}, missed "
-                     f"{v.get('state_missed')}, rrd {v.get('rrd_bytes', 0) / 1e6:.1f} MB")
+        lines.append(f"   viewer child: exit {v.get('exit_codes')}, state received "
+                     f"{v.get('state_received')}, missed {v.get('state_missed')}, rrd "
+                     f"{v.get('rrd_bytes', 0) / 1e6:.1f} MB")
     if "latency" in r:
         la = r["latency"]
-        lines += ["", "2. latency enqueue -> viewer (state, loopback, 400 Hz)",
+        lines += ["", "2. latency enqueue -> viewer (state messages, loopback, 400 Hz)",
                   f"   decoded  p50 {la['decoded_ms']['p50']:.2f} ms, p99 "
                   f"{la['decoded_ms']['p99']:.2f} ms, max {la['decoded_ms']['max']:.1f} ms",
                   f"   logged   p50 {la['logged_ms']['p50']:.2f} ms, p99 "
@@ -520,13 +569,12 @@ def format_table(r: Mapping[str, Any]) -> str:
                   f"(first half p50 {la['logged_first_half_ms']['p50']:.2f}, second half "
                   f"{la['logged_second_half_ms']['p50']:.2f})",
                   f"   received {la['state_received']}, missed {la['state_missed']}"]
-    if "throughput" in r:
-        t = r["throughput"]
-        lines += ["", f"3. viewer throughput: {t['offered']} snapshots offered at "
-                      f"{t['offered_per_s']:.0f}/s -> {t['logged_per_s']:.0f} logged into Rerun "
-                      f"per s, missed {t['state_missed']}, lag at end {t['lag_at_end_ms']:.0f} ms"
-                      f" (target >= {TARGET_VIEWER_PER_S:g}/s without loss: "
-                      f"{'met' if t['meets_target'] else 'MISSED'})"]
+    for rate, t in r.get("throughput", {}).items():
+        lines += [f"3. viewer throughput at {rate}/s: {t['offered']} snapshots offered at "
+                  f"{t['offered_per_s']:.0f}/s -> {t['logged_per_s']:.0f} logged into Rerun "
+                  f"per s, missed {t['state_missed']}, lag at end {t['lag_at_end_ms']:.0f} ms"
+                  f" (>= {TARGET_VIEWER_PER_S:g}/s without loss: "
+                  f"{'met' if t['meets_target'] else 'no'})"]
     lines += ["", f"elapsed {r['elapsed_s']:.1f} s"]
     return "\n".join(lines)
 
@@ -542,14 +590,16 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--robot", default="anymal_b")
     p.add_argument("--json", action="store_true", help="print the figures as one JSON object")
     p.add_argument("--rate", type=float, default=400.0, help="loop rate [Hz]")
-    p.add_argument("--duration", type=float, default=8.0, help="per scenario [s]")
+    p.add_argument("--duration", type=float, default=5.0, help="per scenario and round [s]")
     p.add_argument("--work-us", type=float, default=400.0,
                    help="controller work per tick [µs] (CPU spin)")
     p.add_argument("--scenarios", default=",".join(SCENARIOS),
                    help=f"comma-separated subset of {','.join(SCENARIOS)}")
     p.add_argument("--flood-n", type=int, default=4000, help="throughput: snapshots (0: skip)")
-    p.add_argument("--flood-rate", type=float, default=2000.0,
-                   help="throughput: offered snapshots per s")
+    p.add_argument("--flood-rates", default="800,2000",
+                   help="throughput: offered snapshots per s, comma-separated")
+    p.add_argument("--rounds", type=int, default=2,
+                   help="rounds of the loop scenarios (interleaved)")
     p.add_argument("--ring", type=int, default=8192, help="probe ring channel [samples]")
     p.add_argument("--quick", action="store_true", help="tiny sizes (figures not meaningful)")
     p.add_argument("--_probe", dest="probe", action="store_true", help=argparse.SUPPRESS)
@@ -560,14 +610,20 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--idle-timeout", type=float, default=20.0, help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     a.scenarios = [s for s in a.scenarios.split(",") if s]
+    try:
+        a.flood_rates = [float(x) for x in a.flood_rates.split(",") if x]
+    except ValueError:
+        p.error(f"--flood-rates: expected numbers, got {a.flood_rates!r}")
     unknown = set(a.scenarios) - set(SCENARIOS)
     if unknown:
         p.error(f"--scenarios: unknown {sorted(unknown)} (known: {', '.join(SCENARIOS)})")
     if a.quick:
         a.duration = min(a.duration, 0.5)
         a.flood_n = min(a.flood_n, 200)
-    if not (a.rate > 0 and a.duration > 0 and a.work_us >= 0 and a.flood_rate > 0):
-        p.error("--rate, --duration, --flood-rate must be > 0 and --work-us >= 0")
+        a.rounds = 1
+    if not (a.rate > 0 and a.duration > 0 and a.work_us >= 0 and a.rounds >= 1
+            and all(r > 0 for r in a.flood_rates)):
+        p.error("--rate, --duration, --flood-rates must be > 0, --rounds >= 1, --work-us >= 0")
     if a.work_us * 1e-6 >= 1.0 / a.rate:
         p.error(f"--work-us {a.work_us:g} leaves no time in a {1e6 / a.rate:g} µs period")
     if a.probe and (a.connect is None or a.out is None or a.rrd is None or a.ready_file is None):

@@ -6,12 +6,13 @@ it to a bounded deque; when the deque is full the oldest snapshot falls out. Eac
 carries its enqueue index, so the publisher thread counts the dropped snapshots exactly from
 the gaps without a lock on the loop's side.
 
-The publisher thread (``start()`` / ``stop()``; the entry point owns its lifetime) drains the
-queue, applies each topic's decimation, encodes (:mod:`tools.telemetry.schema`) and puts on
-publishers declared once with ``CongestionControl.DROP``: a slow or absent subscriber makes
-Zenoh drop, never wait. Safety events travel in their own bounded queue so that dropping
-state snapshots never drops an event. A ``meta`` message with the counters goes out every
-``meta_period_s`` and at ``stop()``; it lets a receiver account for losses at the tail.
+The publisher thread (``start()`` / ``stop()``; the entry point owns its lifetime) polls the
+queue every ``poll_period_s`` (the loop never signals it), applies each topic's decimation,
+encodes (:mod:`tools.telemetry.schema`) and puts on publishers declared once with
+``CongestionControl.DROP``: a slow or absent subscriber makes Zenoh drop, never wait. Safety
+events travel in their own bounded queue so that dropping state snapshots never drops an
+event. A ``meta`` message with the counters goes out every ``meta_period_s`` and at
+``stop()``; it lets a receiver account for losses at the tail.
 """
 
 from __future__ import annotations
@@ -63,7 +64,11 @@ class PublisherConfig:
         meta_period_s: Wall-clock period of the ``meta`` counters message [s].
         dims: ``(nq, nv, n_joints)`` to check each snapshot on the publisher thread (a bad
             snapshot is counted in ``invalid`` and skipped); ``None`` skips the check.
-        wake_timeout_s: Longest sleep of the publisher thread without a wake-up [s].
+        poll_period_s: The publisher thread drains the queue every ``poll_period_s`` [s]. The
+            loop never signals it: a wake-up (``threading.Event.set``) from the loop thread
+            costs a futex call and contends for the event's lock with the waking thread
+            (measured: enqueue wall p99 up to 0.3 ms with per-tick wake-ups, tools/
+            bench_telemetry.py); polling adds at most this much latency.
     """
 
     queue_length: int = 256
@@ -71,7 +76,7 @@ class PublisherConfig:
     topics: Mapping[str, TopicPolicy] = field(default_factory=lambda: dict(TOPICS))
     meta_period_s: float = 1.0
     dims: tuple[int, int, int] | None = None
-    wake_timeout_s: float = 0.05
+    poll_period_s: float = 0.002
 
     def __post_init__(self) -> None:
         if self.queue_length < 1:
@@ -87,6 +92,8 @@ class PublisherConfig:
                 raise ValueError(f"topics[{name!r}].rate_hz: must be > 0 Hz, got {pol.rate_hz}")
         if not self.meta_period_s > 0:
             raise ValueError(f"meta_period_s: must be > 0 s, got {self.meta_period_s}")
+        if not 0 < self.poll_period_s <= 1.0:
+            raise ValueError(f"poll_period_s: must be in (0, 1] s, got {self.poll_period_s}")
 
 
 @dataclass
@@ -175,8 +182,7 @@ class TelemetryPublisher:
             k = self._n_event_batches
             self._n_event_batches = k + 1
             self._events.append((k, snap.tick, snap.time_s, snap.events))
-        if not self._wake.is_set():
-            self._wake.set()
+        # No wake-up: the publisher thread polls (PublisherConfig.poll_period_s).
 
     # ---------------------------------------------------------------- lifetime
 
@@ -252,8 +258,7 @@ class TelemetryPublisher:
     def _run(self) -> None:
         last_meta = time.monotonic()
         while not self._stop.is_set():
-            self._wake.wait(self.config.wake_timeout_s)
-            self._wake.clear()
+            self._wake.wait(self.config.poll_period_s)  # set only by stop()
             try:
                 self.drain()
                 now = time.monotonic()

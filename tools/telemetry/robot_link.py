@@ -151,7 +151,7 @@ class RobotLink:
                 cfg = PublisherConfig(queue_length=cfg.queue_length,
                                       event_queue_length=cfg.event_queue_length,
                                       topics=cfg.topics, meta_period_s=cfg.meta_period_s,
-                                      dims=(7 + n, 6 + n, n), wake_timeout_s=cfg.wake_timeout_s)
+                                      dims=(7 + n, 6 + n, n), poll_period_s=cfg.poll_period_s)
             self.publisher = TelemetryPublisher(self.session, self.robot, cfg)
             self.publisher.start()
             if self.command_handler is not None:

@@ -41,7 +41,9 @@ scenarios run back to back, so load from other jobs hits them unevenly.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime
+import gc
 import json
 import logging
 import math
@@ -52,7 +54,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -154,8 +156,29 @@ class SnapshotPool:
             events=s.events)
 
 
+@contextlib.contextmanager
+def fifo_scheduling(priority: int) -> Iterator[None]:
+    """Run the calling thread under SCHED_FIFO ``priority`` (0: unchanged), then restore it.
+
+    Only this thread: the publisher and Zenoh threads were created before and keep
+    SCHED_OTHER (a thread inherits its creator's policy at creation).
+    """
+    if priority <= 0:
+        yield
+        return
+    before = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError as exc:
+        raise RuntimeError(f"--fifo {priority}: SCHED_FIFO not permitted ({exc})") from exc
+    try:
+        yield
+    finally:
+        os.sched_setscheduler(0, before[0], before[1])
+
+
 def run_loop(desc: Any, pool: SnapshotPool, link: Any | None, rate_hz: float,
-             duration_s: float, work_s: float) -> dict[str, Any]:
+             duration_s: float, work_s: float, fifo_priority: int = 0) -> dict[str, Any]:
     """Run the loop once (``link=None``: no telemetry at all); raw per-tick figures."""
     from tools.telemetry.robot_link import stage_times_from
     from wbc.loop import ControlLoop
@@ -185,12 +208,27 @@ def run_loop(desc: Any, pool: SnapshotPool, link: Any | None, rate_hz: float,
                        pacing="realtime", after_tick=after_tick)
     holder["loop"] = loop
     cpu0 = time.process_time()
-    loop.run(duration_s)
+    gc_pauses: list[float] = []
+    gc_start: list[float] = [0.0]
+
+    def on_gc(phase: str, info: Mapping[str, Any]) -> None:
+        if phase == "start":
+            gc_start[0] = time.perf_counter()
+        else:
+            gc_pauses.append(time.perf_counter() - gc_start[0])
+
+    gc.callbacks.append(on_gc)
+    try:
+        with fifo_scheduling(fifo_priority):
+            loop.run(duration_s)
+    finally:
+        gc.callbacks.remove(on_gc)
     n = loop.stats.ticks
     timer = loop.timer  # its ring buffers hold every tick (n < capacity)
     out: dict[str, Any] = {k: v[:n] for k, v in raw.items()}
     out.update(ticks=n, overruns=loop.stats.overruns, skipped=loop.stats.skipped,
                min_slack_s=loop.stats.min_slack_s, cpu_s=time.process_time() - cpu0,
+               gc_s=np.asarray(gc_pauses),
                tick_s=timer._buf["tick"][:n].copy(), publish_s=timer._buf["publish"][:n].copy())
     return out
 
@@ -207,6 +245,7 @@ def summarise(runs: Sequence[Mapping[str, Any]], telemetry: bool) -> dict[str, A
         "min_slack_ms": 1e3 * min(r["min_slack_s"] for r in runs),
         "tick_ms": pct(cat["tick_s"], 1e3), "publish_stage_ms": pct(cat["publish_s"], 1e3),
         "process_cpu_s": sum(r["cpu_s"] for r in runs),
+        "gc_pauses_ms": pct(np.concatenate([r["gc_s"] for r in runs]), 1e3),
     }
     if telemetry:
         out["build_us"] = pct(cat["build_s"], 1e6)
@@ -286,11 +325,12 @@ class Probe:
     """The probe process (own process group), ready when it has subscribed."""
 
     def __init__(self, endpoint: str, work: Path, robot: str, ring: int,
-                 idle_timeout_s: float = 20.0) -> None:
+                 idle_timeout_s: float = 20.0, nice: int = 10) -> None:
         self.out = work / f"probe-{time.monotonic_ns()}.json"
         ready = self.out.with_suffix(".ready")
         self.proc = subprocess.Popen(
-            [sys.executable, str(Path(__file__).resolve()), "--_probe", "--connect", endpoint,
+            [*(["nice", "-n", str(nice)] if nice else []),
+             sys.executable, str(Path(__file__).resolve()), "--_probe", "--connect", endpoint,
              "--robot", robot, "--out", str(self.out), "--rrd", str(self.out.with_suffix(".rrd")),
              "--ready-file", str(ready), "--ring", str(ring),
              "--idle-timeout", str(idle_timeout_s)],
@@ -354,20 +394,21 @@ def scenario(name: str, desc: Any, pool: SnapshotPool, args: argparse.Namespace,
 
     work_s = args.work_us * 1e-6
     if name == "no_telemetry":
-        return run_loop(desc, pool, None, args.rate, args.duration, work_s)
+        return run_loop(desc, pool, None, args.rate, args.duration, work_s, args.fifo)
     endpoint = tcp_endpoint(free_tcp_port())
     rrd = work / f"{name}.rrd" if name == "viewer" else None
-    link = RobotLink(args.robot, None, [endpoint], None, rrd, description=desc)
+    link = RobotLink(args.robot, None, [endpoint], None, rrd, description=desc,
+                     viewer_nice=args.viewer_nice)
     probe: Probe | None = None
     try:
         link.start()
         if name in ("stalled", "probe"):
-            probe = Probe(endpoint, work, args.robot, args.ring)
+            probe = Probe(endpoint, work, args.robot, args.ring, nice=args.viewer_nice)
             if not wait_matching(link.session, args.robot, 30.0):
                 raise RuntimeError("probe never matched")
             if name == "stalled":
                 os.killpg(probe.proc.pid, signal.SIGSTOP)
-        r = run_loop(desc, pool, link, args.rate, args.duration, work_s)
+        r = run_loop(desc, pool, link, args.rate, args.duration, work_s, args.fifo)
         stats = link.stop()
         r["publisher"] = {k: stats["publisher"][k] for k in
                           ("enqueued", "processed", "queue_dropped", "put_errors")}
@@ -433,7 +474,8 @@ def throughput(desc: Any, pool: SnapshotPool, args: argparse.Namespace, work: Pa
     probe: Probe | None = None
     try:
         link.start()
-        probe = Probe(endpoint, work, args.robot, ring=max(args.ring, 8 * n))
+        probe = Probe(endpoint, work, args.robot, ring=max(args.ring, 8 * n),
+                      nice=args.viewer_nice)
         if not wait_matching(link.session, args.robot, 30.0):
             raise RuntimeError("probe never matched")
         period = 1.0 / rate_per_s
@@ -478,12 +520,15 @@ def run_benchmark(args: argparse.Namespace) -> dict[str, Any]:
         "python": platform.python_version(),
         "params": {k: v for k, v in vars(args).items()
                    if k in ("rate", "duration", "work_us", "flood_n", "flood_rates", "ring",
-                             "rounds")},
+                             "rounds", "viewer_nice", "fifo", "gc_freeze")},
     }
     from importlib.metadata import version
 
     res["versions"] = {"zenoh": version("eclipse-zenoh"), "rerun": version("rerun-sdk")}
     pool = SnapshotPool(desc, args.rate)
+    if args.gc_freeze:
+        gc.collect()
+        gc.freeze()  # everything built so far leaves the collector's generations
     with tempfile.TemporaryDirectory(prefix="prong-bench-tel-") as tmp:
         work = Path(tmp)
         raw: dict[str, list[dict[str, Any]]] = {name: [] for name in args.scenarios}
@@ -526,7 +571,10 @@ def format_table(r: Mapping[str, Any]) -> str:
              f"{r['versions']['zenoh']}, rerun {r['versions']['rerun']}; load average at start "
              f"{r['load_average_1min_at_start']:.1f})",
              f"loop {p['rate']:g} Hz, {p['rounds']} x {p['duration']:g} s per scenario "
-             f"(interleaved), {p['work_us']:g} µs of controller work per tick", "",
+             f"(interleaved), {p['work_us']:g} µs of controller work per tick; viewer and "
+             f"probe at nice {p.get('viewer_nice', 0)}; loop thread "
+             + (f"SCHED_FIFO {p['fifo']}" if p.get("fifo") else "SCHED_OTHER")
+             + ("; gc.freeze()" if p.get("gc_freeze") else ""), "",
              "1. loop          overruns  skipped  tick p99/max [ms]  build p99 [µs]   "
              "enqueue p50/p99/max [µs]      dropped",
              "                 (rounds)                              wall / CPU       "
@@ -543,6 +591,9 @@ def format_table(r: Mapping[str, Any]) -> str:
         else:
             row += "     -                   -"
         lines.append(row)
+    lines.append("   garbage-collector pauses (any thread) [ms]: " + ", ".join(
+        f"{name} {s['gc_pauses_ms']['n']} max {s['gc_pauses_ms']['max']:.2f}"
+        for name, s in r["loop"].items()))
     if "enqueue_cpu_p99_us_worst" in r:
         lines.append(f"   enqueue p99, worst scenario: CPU of the loop thread "
                      f"{r['enqueue_cpu_p99_us_worst']:.1f} µs (target <= "
@@ -601,6 +652,12 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--rounds", type=int, default=2,
                    help="rounds of the loop scenarios (interleaved)")
     p.add_argument("--ring", type=int, default=8192, help="probe ring channel [samples]")
+    p.add_argument("--fifo", type=int, default=0, metavar="PRIORITY",
+                   help="run the loop thread under SCHED_FIFO at this priority (0: off)")
+    p.add_argument("--gc-freeze", action="store_true",
+                   help="gc.freeze() after start-up (what run_robot should do before its loop)")
+    p.add_argument("--viewer-nice", type=int, default=10,
+                   help="niceness of the viewer and probe processes (0: same as the loop)")
     p.add_argument("--quick", action="store_true", help="tiny sizes (figures not meaningful)")
     p.add_argument("--_probe", dest="probe", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--connect", default=None, help=argparse.SUPPRESS)

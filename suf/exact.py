@@ -107,7 +107,14 @@ class ExactSolver:
                         break
                 certified = np.vstack([certified, np.append(n, out.value)])
             else:
-                hull.add_points(out.F[None, :])
+                try:
+                    hull.add_points(out.F[None, :])
+                except QhullError:
+                    # A point within round-off of the hull: rebuild allowing wide merges
+                    # (qhull "Q12") instead of failing the whole computation.
+                    pts_all = np.vstack([hull.points, out.F[None, :]])
+                    hull.close()
+                    hull = ConvexHull(pts_all, incremental=True, qhull_options="Q12")
         if suf is None:
             # LP cap reached: report the current inner bound (still a valid lower bound).
             eq = hull.equations

@@ -25,20 +25,14 @@ import pinocchio as pin
 
 from hal.types import JointCommand, JointMode
 from wbc.errors import InfeasibleProblem, SolverError
-from wbc.formulation import LevelBuilder, Regularisation
+from wbc.formulation import LevelBuilder, MotionRows, Regularisation, WbcProblem
 from wbc.hqp import HqpSolution, HqpSolver
 from wbc.model import RobotModel
-from wbc.tasks import (
-    Contact,
-    Task,
-    VariableLayout,
-    base_angular_acceleration_task,
-    base_linear_acceleration_task,
-    compute_terms,
-    swing_foot_task,
-)
+from wbc.tasks import Contact, orientation_error_world
 
 FloatArray = npt.NDArray[np.float64]
+
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
 @dataclass(frozen=True)
@@ -143,17 +137,40 @@ class WholeBodyController:
         self.fallback_solves = 0
         self.joint_kd = joint_kd_Nms_rad
         self._frame_of = {n: rm.contact_frame_ids([n])[0] for n in rm.contact_names}
-        self._contacts: dict[tuple[tuple[str, float], ...], tuple[Contact, ...]] = {}
+        self._contacts: dict[tuple[str, ...], tuple[Contact, ...]] = {}
+        self._model = rm.model
+        self._base = rm.base_frame_id
+        self._lower = np.tril_indices(rm.model.nv, -1)
+        self.last_problem: WbcProblem | None = None
+        """The problem of the last compute (for tests and post-mortems)."""
 
     def _contact_set(self, targets: PhaseTargets) -> tuple[Contact, ...]:
-        key = tuple((n, float(targets.fz_max_N.get(n, math.inf))) for n in targets.contacts)
-        hit = self._contacts.get(key)
-        if hit is None:
-            hit = tuple(Contact(n, self._frame_of[n], fz_max_N=fz) for n, fz in key)
+        """Contacts of the targets; geometry cached per name, force caps set per tick."""
+        names = targets.contacts
+        base = self._contacts.get(names)
+        if base is None:
+            base = tuple(Contact(n, self._frame_of[n]) for n in names)
             if len(self._contacts) > 256:
                 self._contacts.clear()
-            self._contacts[key] = hit
-        return hit
+            self._contacts[names] = base
+        caps = targets.fz_max_N
+        if not caps:
+            return base
+        out: list[Contact] | None = None
+        for i, c in enumerate(base):
+            fz = caps.get(c.name)
+            if fz is None or fz == math.inf:
+                continue
+            fz = float(fz)
+            if math.isnan(fz) or fz < c.fz_min_N:
+                raise ValueError(f"contact {c.name!r}: fz_max_N must be ≥ fz_min_N [N]")
+            if out is None:
+                out = list(base)
+            capped = object.__new__(Contact)
+            capped.__dict__.update(c.__dict__)
+            object.__setattr__(capped, "fz_max_N", fz)
+            out[i] = capped
+        return base if out is None else tuple(out)
 
     def compute(self, q: FloatArray, v: FloatArray, targets: PhaseTargets) -> WbcOutput:
         """Solve the hierarchy at the estimated (q, v) for the phase's targets.
@@ -162,25 +179,45 @@ class WholeBodyController:
             NonFiniteInput: q, v or a target is not finite.
             SolverError: a level failed (carries the problem).
         """
-        rm, model, data = self.rm, self.rm.model, self.data
-        t0 = time.perf_counter()
-        terms = compute_terms(model, data, q, v)
-        t1 = time.perf_counter()
+        model, data = self._model, self.data
+        perf = time.perf_counter
+        t0 = perf()
+        pin.computeAllTerms(model, data, q, v)
+        pin.updateFramePlacements(model, data)
+        M = data.M.copy()
+        M[self._lower] = M.T[self._lower]  # pinocchio fills the upper triangle only
+        h = data.nle
+        t1 = perf()
         contacts = self._contact_set(targets)
-        layout = VariableLayout(model.nv, len(contacts))
         g = targets.gains
-        ang = base_angular_acceleration_task(
-            model, data, layout, rm.base_frame_id, targets.base_R_world, g.ang_kp, g.ang_kd,
-            omega_world_ref=targets.base_w_world)
-        lin = base_linear_acceleration_task(
-            model, data, layout, rm.base_frame_id, targets.base_p_world, g.base_kp, g.base_kd,
-            v_world_ref=targets.base_v_world, a_world_ref=targets.base_a_world)
-        swing: list[Task] = [
-            swing_foot_task(model, data, layout, self._frame_of[f], s.p, g.swing_kp, g.swing_kd,
-                            v_world_ref=s.v, a_world_ref=s.a, name=f"swing_{f}")
-            for f, s in targets.swing.items()]
-        problem = self.builder.build(data, q, v, contacts, [[ang], [lin], swing, []], terms)
-        t2 = time.perf_counter()
+        base = self._base
+        J6 = pin.getFrameJacobian(model, data, base, _LWA)
+        drift6 = pin.getFrameClassicalAcceleration(model, data, base, _LWA).vector
+        vel6 = pin.getFrameVelocity(model, data, base, _LWA).vector
+        oMb = data.oMf[base]
+        # Torso orientation (world): ω̇ = kp log3(R_des Rᵀ) + kd (ω_ref − ω); torso position.
+        e_ang = orientation_error_world(oMb.rotation, targets.base_R_world)
+        rhs_ang = (g.ang_kp * e_ang + g.ang_kd * (targets.base_w_world - vel6[3:])) - drift6[3:]
+        e_lin = targets.base_p_world - oMb.translation
+        rhs_lin = (targets.base_a_world + g.base_kp * e_lin
+                   + g.base_kd * (targets.base_v_world - vel6[:3])) - drift6[:3]
+        errors = {"base_orientation": e_ang, "base_position": e_lin}
+        swing: list[MotionRows] = []
+        for f, s in targets.swing.items():
+            fid = self._frame_of[f]
+            Jf = pin.getFrameJacobian(model, data, fid, _LWA)[:3]
+            drift = pin.getFrameClassicalAcceleration(model, data, fid, _LWA).linear
+            vel = pin.getFrameVelocity(model, data, fid, _LWA).linear
+            e = s.p - data.oMf[fid].translation
+            name = f"swing_{f}"
+            errors[name] = e
+            swing.append(MotionRows(
+                name, Jf, (s.a + g.swing_kp * e + g.swing_kd * (s.v - vel)) - drift))
+        motion = ([MotionRows("base_angular", J6[3:], rhs_ang)],
+                  [MotionRows("base_linear", J6[:3], rhs_lin)], swing)
+        problem = self.builder.build_rows(data, q, v, contacts, motion, M, h)
+        self.last_problem = problem
+        t2 = perf()
         try:
             sol = self.solver.solve(problem)
         except InfeasibleProblem:
@@ -188,16 +225,12 @@ class WholeBodyController:
         except SolverError:
             self.fallback_solves += 1
             sol = self.fallback.solve(problem)
-        t3 = time.perf_counter()
-        errors = {"base_orientation": ang.motion.error if ang.motion else np.zeros(3),
-                  "base_position": lin.motion.error if lin.motion else np.zeros(3)}
-        for t in swing:
-            if t.motion is not None:
-                errors[t.name] = t.motion.error
-        forces = {c.name: sol.forces[i].copy() for i, c in enumerate(contacts)}
+        t3 = perf()
+        forces_all = sol.forces.copy()
+        forces = {c.name: forces_all[i] for i, c in enumerate(contacts)}
         return WbcOutput(
             tau_Nm=sol.tau.copy(), qdd=sol.qdd.copy(), forces_N=forces, task_errors=errors,
-            level_status=tuple(r.status for r in sol.levels),
+            level_status=tuple([r.status for r in sol.levels]),
             times_s={"model": t1 - t0, "build": t2 - t1, "solve": t3 - t2}, solution=sol)
 
     def command(self, out: WbcOutput, v: FloatArray) -> JointCommand:

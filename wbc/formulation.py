@@ -137,6 +137,9 @@ class WbcProblem:
         torque_map: T (na × n): joint torques ``τ = T x + t0`` [N·m].
         torque_offset: t0 (na,) [N·m].
         q, v: The state the problem was built at (pinocchio convention).
+        stacked: Optional :class:`StackedRows` whose row blocks are the levels' A, b, w
+            (the levels' arrays are views into it), so a solver can evaluate every level's
+            residual with one product.
     """
 
     levels: tuple[Level, ...]
@@ -146,6 +149,58 @@ class WbcProblem:
     torque_offset: FloatArray
     q: FloatArray
     v: FloatArray
+    stacked: StackedRows | None = None
+
+
+@dataclass(frozen=True)
+class StackedRows:
+    """Every level's equality rows in one array: level i is rows ``starts[i]:starts[i + 1]``.
+
+    Attributes:
+        A: (m × n) stacked equality matrices.
+        b: (m,) stacked targets.
+        w: (m,) stacked row weights.
+        starts: Row offset of each level, plus the total (len = levels + 1).
+    """
+
+    A: FloatArray
+    b: FloatArray
+    w: FloatArray
+    starts: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class MotionRows:
+    """One motion task for :meth:`LevelBuilder.build_rows`: rows ``J q̈ = rhs`` on q̈ only.
+
+    Attributes:
+        name: Task name.
+        J: (m × nv) task Jacobian (world frame rows).
+        rhs: (m,) desired task acceleration minus the drift ``J̇ q̇`` [m/s², rad/s²].
+        weight: Row weight within the level.
+    """
+
+    name: str
+    J: FloatArray
+    rhs: FloatArray
+    weight: float = 1.0
+
+
+@dataclass(frozen=True)
+class _Template:
+    """What is constant for one contact set and one layout of motion rows."""
+
+    A: FloatArray
+    w: FloatArray
+    C: FloatArray
+    lb: FloatArray
+    ub: FloatArray
+    starts: tuple[int, ...]
+    motion_rows: tuple[tuple[tuple[int, int], ...], ...]
+    task_names: tuple[tuple[str, ...], ...]
+    eq_rows: tuple[tuple[tuple[int, int], ...], ...]
+    empty_C: FloatArray
+    empty_rows: FloatArray
 
 
 @dataclass(frozen=True)
@@ -211,6 +266,8 @@ class LevelBuilder:
         )
         self._friction_cache: dict[tuple[object, ...], tuple[FloatArray, FloatArray,
                                                                FloatArray]] = {}
+        self._templates: dict[tuple[object, ...], _Template] = {}
+        self._force_refs: dict[tuple[object, ...], FloatArray] = {}
 
     def _friction_rows(self, contacts: Sequence[Contact]) -> tuple[FloatArray, FloatArray,
                                                                   FloatArray]:
@@ -338,6 +395,182 @@ class LevelBuilder:
             Level.from_tasks(LEVEL_NAMES[4], [torque_task, force_task, *tasks_by_level[3]], n)
         )
         return WbcProblem(tuple(levels), layout, tuple(contacts), T, t0, q, v)
+
+
+    # ----------------------------------------------------------------------------------------
+    # Fast path: the same five levels from motion rows, one stacked array per tick
+
+    def _template(self, contacts: Sequence[Contact],
+                  motion: Sequence[Sequence[MotionRows]]) -> _Template:
+        key = (tuple((c.name, c.frame_id, c.mu, c.fz_min_N, *c.normal_world.tolist())
+                     for c in contacts),
+               tuple(tuple((t.name, t.J.shape[0], float(t.weight)) for t in lv) for lv in motion))
+        hit = self._templates.get(key)
+        if hit is not None:
+            return hit
+        nv = self.model.nv
+        k = len(contacts)
+        n = nv + 3 * k
+        na = nv - 6
+        reg = self.regularisation
+        starts = [0, 6 + 3 * k]
+        motion_rows: list[tuple[tuple[int, int], ...]] = []
+        eq_rows: list[tuple[tuple[int, int], ...]] = []
+        names: list[tuple[str, ...]] = [("eom_floating", "contact_accel", "friction",
+                                         "torque_limits")]
+        weights = [np.ones(6 + 3 * k)]
+        for lv in motion:
+            spans = []
+            rel = []
+            r0 = starts[-1]
+            for t in lv:
+                m = t.J.shape[0]
+                spans.append((r0, r0 + m))
+                rel.append((r0 - starts[-1], r0 - starts[-1] + m))
+                weights.append(np.full(m, float(t.weight)))
+                r0 += m
+            motion_rows.append(tuple(spans))
+            eq_rows.append(tuple(rel))
+            names.append(tuple(t.name for t in lv))
+            starts.append(r0)
+        tw = reg.torque_weight
+        weights.append(np.full(na, float(tw)) if np.isscalar(tw)
+                       else np.asarray(tw, float).reshape(na))
+        fw = reg.force_weight
+        weights.append(np.full(3 * k, float(fw)) if np.isscalar(fw)
+                       else np.asarray(fw, float).reshape(3 * k))
+        names.append(("torque_min", "force_reg"))
+        eq_rows.append(((0, na), (na, na + 3 * k)))
+        m_total = starts[-1] + na + 3 * k
+        starts.append(m_total)
+        A = np.zeros((m_total, n))
+        A[m_total - 3 * k:, nv:] = np.eye(3 * k)
+        G, gl, gu = self._friction_rows(contacts)
+        C = np.zeros((5 * k + na, n))
+        C[: 5 * k, nv:] = G
+        lb = np.empty(5 * k + na)
+        ub = np.empty(5 * k + na)
+        lb[: 5 * k] = gl
+        ub[: 5 * k] = gu
+        empty_C = np.zeros((0, n))
+        empty_C.flags.writeable = False
+        empty_rows = np.zeros(0)
+        empty_rows.flags.writeable = False
+        w = np.concatenate(weights)
+        w.flags.writeable = False
+        tmpl = _Template(A, w, C, lb, ub, tuple(starts),
+                         tuple(motion_rows), tuple(names), tuple(eq_rows), empty_C, empty_rows)
+        if len(self._templates) > 64:
+            self._templates.clear()
+        self._templates[key] = tmpl
+        return tmpl
+
+    def _force_ref(self, contacts: Sequence[Contact]) -> FloatArray:
+        key = tuple((c.name, c.fz_max_N) for c in contacts)
+        hit = self._force_refs.get(key)
+        if hit is None:
+            hit = even_normal_force_reference(contacts, self.weight_N)
+            if len(self._force_refs) > 256:
+                self._force_refs.clear()
+            self._force_refs[key] = hit
+        return hit
+
+    def build_rows(
+        self,
+        data: pin.Data,
+        q: FloatArray,
+        v: FloatArray,
+        contacts: Sequence[Contact],
+        motion: Sequence[Sequence[MotionRows]],
+        M: FloatArray,
+        h: FloatArray,
+    ) -> WbcProblem:
+        """Build the same five levels as :meth:`build` from motion rows, with fewer operations.
+
+        The levels' A, b, w are views into one :class:`StackedRows` built from a per-contact-set
+        template (fresh arrays every call: nothing of a previous problem is overwritten).
+
+        Precondition: :func:`wbc.tasks.compute_terms` (or ``pin.computeAllTerms`` and
+        ``pin.updateFramePlacements``) ran on ``data`` at (q, v); ``M`` is the symmetric mass
+        matrix and ``h`` the non-linear effects there.
+
+        Args:
+            data: pinocchio data at (q, v).
+            q: Configuration (checked for NaN/inf, kept in the problem).
+            v: Velocity (checked for NaN/inf, kept in the problem).
+            contacts: Active contacts (feet and prongs), in the order of λ.
+            motion: Three lists of motion rows (levels 2–4: torso angular, torso linear,
+                swing feet). Level 5 is torque minimisation and force regularisation.
+            M: Mass matrix (nv × nv), symmetric.
+            h: Non-linear effects (nv,) [N, N·m].
+
+        Raises:
+            NonFiniteInput: q or v not finite.
+            ValueError: not three motion levels, or a force reference of the wrong size.
+        """
+        _check_finite("q", q)
+        _check_finite("v", v)
+        if len(motion) != 3:
+            raise ValueError(
+                f"motion must hold 3 lists (levels 2–4: {', '.join(LEVEL_NAMES[1:4])}), "
+                f"got {len(motion)}"
+            )
+        model = self.model
+        nv = model.nv
+        k = len(contacts)
+        tmpl = self._template(contacts, motion)
+        st = tmpl.starts
+        A = tmpl.A.copy()
+        b = np.empty(st[-1])
+        m0 = 6 + 3 * k
+        # Augmented contact Jacobian (feet and prongs) straight into the level-1 rows.
+        Jc = A[6:m0, :nv]
+        for i, c in enumerate(contacts):
+            fid = c.frame_id
+            Jc[3 * i : 3 * i + 3] = pin.getFrameJacobian(model, data, fid, _LWA)[:3]
+            b[6 + 3 * i : 9 + 3 * i] = pin.getFrameClassicalAcceleration(
+                model, data, fid, _LWA).linear
+        np.negative(b[6:m0], out=b[6:m0])
+        A[:6, :nv] = M[:6]
+        A[:6, nv:] = -Jc[:, :6].T
+        np.negative(h[:6], out=b[:6])
+        for lv, spans in zip(motion, tmpl.motion_rows, strict=True):
+            for t, (r0, r1) in zip(lv, spans, strict=True):
+                A[r0:r1, :nv] = t.J
+                b[r0:r1] = t.rhs
+        t_a, t_b = st[4], st[5] - 3 * k
+        T = A[t_a:t_b]
+        T[:, :nv] = M[6:]
+        T[:, nv:] = -Jc[:, 6:].T
+        t0 = h[6:]
+        np.negative(t0, out=b[t_a:t_b])
+        reg = self.regularisation
+        if reg.force_ref_N is None:
+            b[t_b:] = self._force_ref(contacts)
+        else:
+            fr = np.asarray(reg.force_ref_N, float)
+            if fr.shape != (3 * k,):
+                raise ValueError(f"force_ref_N must have {3 * k} entries (3 per contact)")
+            b[t_b:] = fr
+        C = tmpl.C.copy()
+        C[5 * k :] = T
+        lb = tmpl.lb.copy()
+        ub = tmpl.ub.copy()
+        ub[4 : 5 * k : 5] = [c.fz_max_N for c in contacts]
+        np.subtract(-self.tau_max_Nm, t0, out=lb[5 * k :])
+        np.subtract(self.tau_max_Nm, t0, out=ub[5 * k :])
+        w = tmpl.w
+        e_C, e_r = tmpl.empty_C, tmpl.empty_rows
+        levels = [Level(LEVEL_NAMES[0], A[:m0], b[:m0], w[:m0], C, lb, ub, tmpl.task_names[0],
+                        ((0, 6), (6, m0), (0, 0), (0, 0)),
+                        ((0, 0), (0, 0), (0, 5 * k), (5 * k, 5 * k + nv - 6)))]
+        for i in range(1, 5):
+            a0, a1 = st[i], st[i + 1]
+            levels.append(Level(LEVEL_NAMES[i], A[a0:a1], b[a0:a1], w[a0:a1], e_C, e_r, e_r,
+                                tmpl.task_names[i], tmpl.eq_rows[i - 1],
+                                ((0, 0),) * len(tmpl.task_names[i])))
+        return WbcProblem(tuple(levels), VariableLayout(nv, k), tuple(contacts), T.copy(),
+                          t0.copy(), q, v, StackedRows(A, b, w, st))
 
 
 def build_levels(

@@ -117,6 +117,21 @@ class HqpSolution:
 # Linear algebra
 
 
+_TRIU_MASKS: dict[tuple[int, int], FloatArray] = {}
+
+
+def _triu_mask(rows: int, cols: int) -> FloatArray:
+    """1.0 on and above the diagonal of a (rows × cols) array, else 0.0 (cached)."""
+    mask = _TRIU_MASKS.get((rows, cols))
+    if mask is None:
+        mask = np.triu(np.ones((rows, cols)))
+        mask.flags.writeable = False
+        if len(_TRIU_MASKS) > 256:
+            _TRIU_MASKS.clear()
+        _TRIU_MASKS[(rows, cols)] = mask
+    return mask
+
+
 def ls_nullspace(M: FloatArray, r: FloatArray, rtol: float) -> tuple[FloatArray, FloatArray, int]:
     """Minimum-norm least-squares solution of ``M z ≈ r`` and a null-space basis of M.
 
@@ -134,28 +149,28 @@ def ls_nullspace(M: FloatArray, r: FloatArray, rtol: float) -> tuple[FloatArray,
     qr, jpvt, tau, _, info = _geqp3(M.T)
     if info != 0:
         raise FloatingPointError(f"dgeqp3 failed (info {info})")
-    k = min(m, n)
     d = np.abs(qr.diagonal())
     dmax = float(d[0])
     if not math.isfinite(dmax):
         raise FloatingPointError("non-finite matrix in the null-space computation")
+    # |R_ii| is non-increasing with column pivoting: the rank is the first index below tol.
     rank = int(np.count_nonzero(d > rtol * dmax)) if dmax > 0.0 else 0
     if m >= n:
         a = qr[:, :n]
     else:
         a = np.zeros((n, n), order="F")
         a[:, :m] = qr
-    Q, _, info = _orgqr(a, tau[:k])
+    Q, _, info = _orgqr(a, tau)
     if info != 0:
         raise FloatingPointError(f"dorgqr failed (info {info})")
     if rank == 0:
         return np.zeros(n), Q, 0
     c = r[jpvt - 1]
     if rank == m:
-        # Square, full row rank: R^T y = c (R upper triangular m × m).
+        # Full row rank: R^T y = c (R upper triangular m × m).
         y, info = _trtrs(qr[:m, :m], c, lower=0, trans=1)
     else:
-        Rk = np.triu(qr[:rank, :])
+        Rk = qr[:rank] * _triu_mask(rank, m)
         G, info = _potrf(Rk @ Rk.T, lower=0)
         if info == 0:
             y, info = _potrs(G, Rk @ c, lower=0)
@@ -477,61 +492,66 @@ class HqpSolver:
     def _solve_levels(
         self, levels: Sequence[Level], problem: WbcProblem | Sequence[Level]
     ) -> tuple[FloatArray, tuple[LevelReport, ...]]:
+        perf = _perf
         L0 = levels[0]
         n = L0.A.shape[1]
         tol = self.feas_tol
-        t0 = _perf()
+        rtol = self.rank_rtol
+        atol = self.freedom_atol
+        t0 = perf()
         # Level 0 equalities: particular solution and basis of the freedom.
-        if L0.n_eq:
-            x0, Z, rank0 = ls_nullspace(L0.A * L0.w[:, None], L0.w * L0.b, self.rank_rtol)
+        if L0.A.shape[0]:
+            w0 = L0.w
+            x0, Z, rank0 = ls_nullspace(L0.A * w0[:, None], w0 * L0.b, rtol)
         else:
             x0, Z, rank0 = np.zeros(n), np.eye(n), 0
         # Hard inequalities, kept in reduced form: lo ≤ CZ z + cx ≤ up. Rows frozen as
         # equalities (strongly active at a level's optimum) leave this set; C_ver keeps every
-        # row for the final verification.
+        # row for the final verification. lo_t/up_t: the bounds widened by the tolerance.
         C_ver, lo_ver, up_ver = L0.C, L0.lb, L0.ub
         lo, up = L0.lb, L0.ub
+        lo_t, up_t = lo - tol, up + tol
         CZ = L0.C @ Z
         cx = L0.C @ x0
-        established = bool(L0.n_in == 0)
-        times = [_perf() - t0]
+        established = L0.C.shape[0] == 0
+        times = [perf() - t0]
         statuses = ["equalities"]
         n_free = [n]
         ranks = [rank0]
         iters = [0]
         n_levels = len(levels)
         for k in range(1, n_levels):
-            t0 = _perf()
+            t0 = perf()
             L = levels[k]
             r = Z.shape[1]
             n_free.append(r)
             it = 0
-            has_eq = L.n_eq > 0
-            has_in = L.n_in > 0
+            has_eq = L.A.shape[0] > 0
+            has_in = L.C.shape[0] > 0
             if r == 0:
                 statuses.append("no_freedom" if (has_eq or has_in) else "empty")
                 ranks.append(0)
                 iters.append(0)
-                times.append(_perf() - t0)
+                times.append(perf() - t0)
                 continue
             if has_eq:
                 AZ = L.A @ Z
-                no_move = float(np.abs(AZ).max()) <= self.freedom_atol
+                no_move = not float(np.abs(AZ).max()) > atol
             else:
-                AZ = np.zeros((0, r))
                 no_move = True
             if no_move and not has_in:
                 statuses.append("no_freedom" if has_eq else "empty")
                 ranks.append(0)
                 iters.append(0)
-                times.append(_perf() - t0)
+                times.append(perf() - t0)
                 continue
             if has_eq and not no_move:
-                wAZ = AZ * L.w[:, None]
-                res = L.w * (L.b - L.A @ x0)
-                z_ls, Nk, rank = ls_nullspace(wAZ, res, self.rank_rtol)
+                w = L.w
+                wAZ = AZ * w[:, None]
+                res = w * (L.b - L.A @ x0)
+                z_ls, Nk, rank = ls_nullspace(wAZ, res, rtol)
             else:
-                wAZ = AZ
+                wAZ = np.zeros((0, r))
                 res = np.zeros(0)
                 z_ls, Nk, rank = np.zeros(r), np.eye(r), 0
             if has_in:
@@ -539,44 +559,46 @@ class HqpSolver:
                 ck = L.C @ x0
                 lk = L.lb - ck
                 uk = L.ub - ck
-            lo_r = lo - cx
-            up_r = up - cx
             ok = False
             dual = None
             if self.ls_first:
-                v = CZ @ z_ls
-                ok = bool(((v >= lo_r - tol) & (v <= up_r + tol)).all())
+                c_new = cx + CZ @ z_ls
+                ok = bool((c_new >= lo_t).all()) and bool((c_new <= up_t).all())
                 if ok and has_in:
                     vk = CkZ @ z_ls
                     ok = bool(((vk >= lk - tol) & (vk <= uk + tol)).all())
+            last = k == n_levels - 1
             if ok:
                 z = z_ls
                 status = "solved_ls"
+                cx = c_new
             else:
+                lo_r = lo - cx
+                up_r = up - cx
                 z, it, dual = self._qp_level(k, L, problem, x0, Z, wAZ, res, CZ, lo_r, up_r,
                                              CkZ if has_in else None, lk if has_in else None,
                                              uk if has_in else None, established)
                 status = "solved_qp"
+                vh = CZ @ z
+                cx = cx + vh
+                if dual is not None and not last and CZ.shape[0]:
+                    # Hard rows with a positive multiplier stay active on the whole optimal
+                    # set (the gradient is the same at every optimum): freeze them as
+                    # equalities. This removes the degenerate, thin feasible sets that made
+                    # the backends report false infeasibility at the next levels.
+                    d = np.abs(dual[: CZ.shape[0]])
+                    act = (d > self.dual_rtol * max(1.0, float(d.max()))) & (
+                        (np.abs(vh - lo_r) <= tol) | (np.abs(vh - up_r) <= tol))
+                    if act.any():
+                        Mx = np.concatenate([wAZ, CZ[act]]) if rank > 0 else CZ[act]
+                        _, Nk, rank_act = ls_nullspace(Mx, np.zeros(Mx.shape[0]), rtol)
+                        rank = max(rank, rank_act)  # now "rank > 0" triggers the update below
+                        keep = ~act
+                        CZ, cx, lo, up = CZ[keep], cx[keep], lo[keep], up[keep]
+                        lo_t, up_t = lo - tol, up + tol
             established = True
             # Fix the level's achieved values.
             x0 = x0 + Z @ z
-            vh = CZ @ z
-            cx = cx + vh
-            last = k == n_levels - 1
-            if dual is not None and not last and CZ.shape[0]:
-                # Hard rows with a positive multiplier stay active on the whole optimal set
-                # (the gradient is the same at every optimum): freeze them as equalities.
-                # This removes the degenerate, thin feasible sets that made the backends
-                # report false infeasibility at the next levels.
-                d = np.abs(dual[: CZ.shape[0]])
-                act = (d > self.dual_rtol * max(1.0, float(d.max()))) & (
-                    (np.abs(vh - lo_r) <= tol) | (np.abs(vh - up_r) <= tol))
-                if act.any():
-                    M = np.concatenate([wAZ, CZ[act]]) if rank > 0 else CZ[act]
-                    _, Nk, rank_act = ls_nullspace(M, np.zeros(M.shape[0]), self.rank_rtol)
-                    rank = max(rank, rank_act)  # now "rank > 0" triggers the update below
-                    keep = ~act
-                    CZ, cx, lo, up = CZ[keep], cx[keep], lo[keep], up[keep]
             if has_in:
                 vk = CkZ @ z
                 s = np.maximum(0.0, np.maximum(vk - uk, lk - vk))
@@ -585,6 +607,7 @@ class HqpSolver:
                 up_ver = np.concatenate([up_ver, L.ub + s])
                 lo = np.concatenate([lo, L.lb - s])
                 up = np.concatenate([up, L.ub + s])
+                lo_t, up_t = lo - tol, up + tol
                 CZ = np.concatenate([CZ, CkZ])
                 cx = np.concatenate([cx, ck + vk])
             if not last and Nk.shape[1] < r:
@@ -593,7 +616,7 @@ class HqpSolver:
             statuses.append(status)
             ranks.append(rank)
             iters.append(it)
-            times.append(_perf() - t0)
+            times.append(perf() - t0)
         x = x0
         # Verify against level 0 (and the fixed slacks).
         if not math.isfinite(float(x.sum())):
@@ -608,21 +631,44 @@ class HqpSolver:
                 f"solution violates level-0 inequalities by {worst:.3g}", level_index=0,
                 level_name=L0.name, status="VERIFY_FAILED", context=_context(problem),
             )
+        resid = self._residuals(levels, problem, x)
+        p0 = L0.C.shape[0]
         reports = []
         for k, L in enumerate(levels):
-            resid = float(np.linalg.norm(L.w * (L.A @ x - L.b))) if L.n_eq else 0.0
-            if L.n_in:
+            if k == 0:
+                violation = float(max(0.0, viol[:p0].max())) if p0 else 0.0
+            elif L.C.shape[0]:
                 vk = L.C @ x
                 violation = float(max(0.0, np.max(np.maximum(L.lb - vk, vk - L.ub))))
             else:
                 violation = 0.0
-            if not (math.isfinite(resid) and math.isfinite(violation)):
+            rk = resid[k]
+            if not (math.isfinite(rk) and math.isfinite(violation)):
                 # A NaN in a weight, target or bound can leave x finite; never hide it.
                 self._raise_non_finite(levels, problem)
                 raise FloatingPointError(f"non-finite residual at level {k} ({L.name})")
-            reports.append(LevelReport(L.name, statuses[k], n_free[k], ranks[k], resid,
+            reports.append(LevelReport(L.name, statuses[k], n_free[k], ranks[k], rk,
                                        violation, times[k], iters[k]))
         return x, tuple(reports)
+
+    @staticmethod
+    def _residuals(levels: Sequence[Level], problem: WbcProblem | Sequence[Level],
+                   x: FloatArray) -> list[float]:
+        """``‖w ∘ (A x − b)‖`` of every level (one product when the rows are stacked)."""
+        st = problem.stacked if isinstance(problem, WbcProblem) else None
+        if st is not None and len(st.starts) == len(levels) + 1:
+            e = st.w * (st.A @ x - st.b)
+            e *= e
+            starts = st.starts
+            nonempty = [i for i in range(len(levels)) if starts[i + 1] > starts[i]]
+            out = [0.0] * len(levels)
+            if nonempty:
+                sums = np.add.reduceat(e, [starts[i] for i in nonempty]).tolist()
+                for i, v in zip(nonempty, sums, strict=True):
+                    out[i] = math.sqrt(v) if v >= 0.0 else math.nan
+            return out
+        return [float(np.linalg.norm(L.w * (L.A @ x - L.b))) if L.A.shape[0] else 0.0
+                for L in levels]
 
     def _qp_level(
         self,

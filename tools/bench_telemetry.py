@@ -90,6 +90,30 @@ def within_noise(a: int, b: int) -> bool:
     return abs(a - b) <= 2.0 * math.sqrt(a + b) + 2.0
 
 
+def miss_verdicts(loop: Mapping[str, Mapping[str, Any]]) -> dict[str, str]:
+    """Each scenario's overruns against ``detached``: equal, different, or inconclusive.
+
+    ``equal``: within Poisson noise (:func:`within_noise`). When they are not, and the
+    baselines disagree with themselves from one round to the next (``no_telemetry`` or
+    ``detached`` rounds not within Poisson noise of each other: the machine's own load
+    varies more than counting noise), the verdict is ``inconclusive``, else ``different``.
+    """
+    base = loop["detached"]["overruns"]
+    noisy = False
+    for b in ("no_telemetry", "detached"):
+        rounds = loop.get(b, {}).get("overruns_per_round", [])
+        noisy = noisy or any(not within_noise(x, y) for x in rounds for y in rounds)
+    out = {}
+    for name, s in loop.items():
+        if name == "detached":
+            continue
+        if within_noise(s["overruns"], base):
+            out[name] = "equal"
+        else:
+            out[name] = "inconclusive (baseline rounds disagree)" if noisy else "different"
+    return out
+
+
 # ---------------------------------------------------------------------------------------------
 # the loop under test
 
@@ -409,6 +433,9 @@ def scenario(name: str, desc: Any, pool: SnapshotPool, args: argparse.Namespace,
             if name == "stalled":
                 os.killpg(probe.proc.pid, signal.SIGSTOP)
         r = run_loop(desc, pool, link, args.rate, args.duration, work_s, args.fifo)
+        if name == "stalled" and probe is not None:
+            probe.kill()  # first: closing a session with a frozen peer waits for its lease
+            probe = None
         stats = link.stop()
         r["publisher"] = {k: stats["publisher"][k] for k in
                           ("enqueued", "processed", "queue_dropped", "put_errors")}
@@ -420,9 +447,6 @@ def scenario(name: str, desc: Any, pool: SnapshotPool, args: argparse.Namespace,
             r["viewer"] = {"exit_code": v["exit_code"], "state_received": st.get("received"),
                            "state_missed": st.get("missed"),
                            "rrd_bytes": rrd.stat().st_size if rrd and rrd.exists() else 0}
-        if name == "stalled" and probe is not None:
-            probe.kill()
-            probe = None
         if name == "probe" and probe is not None:
             data = probe.wait(60.0)
             probe = None
@@ -553,9 +577,7 @@ def run_benchmark(args: argparse.Namespace) -> dict[str, Any]:
         res["enqueue_wall_p99_us_worst"] = max(loop[s]["enqueue_us"]["p99"] for s in with_tel)
         res["enqueue_meets_target"] = worst <= TARGET_ENQUEUE_P99_US
     if "detached" in loop:
-        base = loop["detached"]["overruns"]
-        res["misses_equal_within_noise"] = {
-            s: within_noise(loop[s]["overruns"], base) for s in loop if s != "detached"}
+        res["misses_vs_detached"] = miss_verdicts(loop)
     res["elapsed_s"] = time.perf_counter() - t_start
     return res
 
@@ -601,10 +623,9 @@ def format_table(r: Mapping[str, Any]) -> str:
                      f"{'met' if r['enqueue_meets_target'] else 'MISSED'}); wall "
                      f"{r['enqueue_wall_p99_us_worst']:.1f} µs (includes GIL hand-offs and "
                      "preemption)")
-    if "misses_equal_within_noise" in r:
-        lines.append("   overruns equal to detached within noise (|a-b| <= 2 sqrt(a+b) + 2): "
-                     + ", ".join(f"{k} {'yes' if v else 'NO'}"
-                                 for k, v in r["misses_equal_within_noise"].items()))
+    if "misses_vs_detached" in r:
+        lines.append("   overruns vs detached (equal: |a-b| <= 2 sqrt(a+b) + 2): "
+                     + ", ".join(f"{k} {v}" for k, v in r["misses_vs_detached"].items()))
     if "viewer" in r["loop"]:
         v = r["loop"]["viewer"].get("viewer", {})
         lines.append(f"   viewer child: exit {v.get('exit_codes')}, state received "

@@ -6,12 +6,10 @@ from pathlib import Path
 
 import can
 import cantools
-import numpy as np
 
 from hal import codec
 from hal.driver import ActuatorDriver
 from hal.sim.bank import BankConfig
-from hal.types import JointCommand
 from tests.integration.helpers import sim_bank_thread
 from wbc.joint_pd import JointPdStand
 from wbc.model import build_model

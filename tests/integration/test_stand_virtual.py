@@ -49,3 +49,27 @@ def test_stand_10s_with_joint_pd_over_virtual_can(anymal) -> None:
     assert counters["state_frames"] >= 12 * 4000
     assert sim.bank.counters.lockstep_timeouts == 0
     assert imu.stamp_s > 0 and abs(np.linalg.norm(imu.quat_xyzw) - 1) < 1e-3
+
+
+@pytest.mark.slow
+def test_kinova_variant_stands_over_virtual_can(anymal_kinova) -> None:
+    """The arm's six actuators (bus can5) run through the same driver and sim bank."""
+    desc = anymal_kinova
+    rm = build_model(desc)
+    q_ref = rm.stand_at_height(rm.standing_height_m())
+    ctrl = JointPdStand(rm, q_ref, list(rm.foot_contact_frame_ids))
+    with sim_bank_thread(desc, BankConfig(initial_q_joints_rad=tuple(q_ref[7:]))) as sim:
+        drv = ActuatorDriver(desc, sim.driver_buses)
+        drv.receive(timeout_s=1.0)
+        drv.enable(timeout_s=2.0)
+        heights = []
+        for _ in range(int(3.0 * RATE_HZ)):
+            state, _ = drv.receive(timeout_s=1.0)
+            heights.append(sim.bank.q_pin()[2])
+            drv.send(ctrl.command(state))
+        counters = drv.counters.as_dict()
+    assert desc.n_joints == 18 and counters["lost"] == 0
+    arm = [desc.joint_index(f"j2s6s200_joint_{i}") for i in range(1, 7)]
+    assert np.all(np.abs(state.q[arm] - q_ref[7:][arm]) < 0.05)
+    h = np.array(heights[int(RATE_HZ):])
+    assert h.max() - h.min() < 0.005

@@ -29,7 +29,6 @@ bus time (0..1). The machine is shared: read wall p99 figures as upper bounds.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import cProfile
 import datetime
 import io
@@ -46,7 +45,7 @@ import tempfile
 import threading
 import time
 import uuid
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -63,6 +62,7 @@ from hal.busload import bus_load  # noqa: E402
 from hal.description import RobotDescription, load_description  # noqa: E402
 from hal.driver import ActuatorDriver  # noqa: E402
 from hal.sim.bank import BankConfig, SimBank  # noqa: E402
+from hal.sim.inprocess import bank_thread  # noqa: E402
 from hal.transport import TransportConfig, close_buses, open_buses  # noqa: E402
 from hal.types import JointCommand, JointMode  # noqa: E402
 
@@ -137,28 +137,6 @@ def _sleep_until(target: float) -> None:
         if rem <= 0.0:
             return
         time.sleep(rem - 0.0002 if rem > 0.0004 else 0.0)
-
-
-@contextlib.contextmanager
-def _bank_thread(bank: SimBank) -> Iterator[threading.Thread]:
-    """Run ``bank.run()`` in a thread; stop and join it on exit (its error re-raised)."""
-    errors: list[BaseException] = []
-
-    def run() -> None:
-        try:
-            bank.run()
-        except BaseException as exc:  # re-raised below
-            errors.append(exc)
-
-    th = threading.Thread(target=run, name="bench-sim-bank", daemon=True)
-    th.start()
-    try:
-        yield th
-    finally:
-        bank.stop_event.set()
-        th.join(timeout=10)
-        if errors:
-            raise RuntimeError("sim bank thread failed") from errors[0]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -404,7 +382,7 @@ def bench_roundtrip_virtual(desc: RobotDescription, cmd: JointCommand, q_ref: np
     bank_buses, drv_buses = open_buses(desc, cfg), open_buses(desc, cfg)
     try:
         bank = SimBank(desc, bank_buses, _stand_bank_config(q_ref, "lockstep", 400.0))
-        with _bank_thread(bank) as th:
+        with bank_thread(bank, name="bench-sim-bank") as th:
             drv = ActuatorDriver(desc, drv_buses)
             enable_driver(drv, desc.n_joints)
             p0, cpu0 = bank.counters.periods, _thread_cpu_s(th)
@@ -428,7 +406,7 @@ def bench_realtime_virtual(desc: RobotDescription, cmd: JointCommand, q_ref: np.
     bank_buses, drv_buses = open_buses(desc, cfg), open_buses(desc, cfg)
     try:
         bank = SimBank(desc, bank_buses, _stand_bank_config(q_ref, "realtime", rate_hz))
-        with _bank_thread(bank) as th:
+        with bank_thread(bank, name="bench-sim-bank") as th:
             drv = ActuatorDriver(desc, drv_buses)
             enable_driver(drv, desc.n_joints)
             p0, late0 = bank.counters.periods, bank.counters.late_periods

@@ -50,8 +50,7 @@ Backend = Literal["proxsuite", "daqp"]
 _geqp3 = lapack.dgeqp3
 _orgqr = lapack.dorgqr
 _trtrs = lapack.dtrtrs
-_potrf = lapack.dpotrf
-_potrs = lapack.dpotrs
+_posv = lapack.dposv
 _perf = time.perf_counter
 
 
@@ -171,9 +170,7 @@ def ls_nullspace(M: FloatArray, r: FloatArray, rtol: float) -> tuple[FloatArray,
         y, info = _trtrs(qr[:m, :m], c, lower=0, trans=1)
     else:
         Rk = qr[:rank] * _triu_mask(rank, m)
-        G, info = _potrf(Rk @ Rk.T, lower=0)
-        if info == 0:
-            y, info = _potrs(G, Rk @ c, lower=0)
+        _, y, info = _posv(Rk @ Rk.T, Rk @ c, lower=0)
     if info != 0:
         raise FloatingPointError(f"least-squares solve failed (info {info})")
     return Q[:, :rank] @ y, Q[:, rank:], rank
@@ -199,7 +196,11 @@ class QpResult:
 
 
 class QpBackend(Protocol):
-    """A dense QP solver ``min ½zᵀHz + gᵀz s.t. lb ≤ Cz ≤ ub`` reused across ticks by key."""
+    """A dense QP solver ``min ½zᵀHz + gᵀz s.t. lb ≤ Cz ≤ ub`` reused across ticks by key.
+
+    A backend may set ``uses_primal_guess = False`` (class attribute) when it ignores
+    ``z_guess``; the solver then skips computing it. Without the attribute a guess is passed.
+    """
 
     name: str
 
@@ -232,6 +233,7 @@ class ProxsuiteBackend:
     """
 
     name = "proxsuite"
+    uses_primal_guess = True
 
     def __init__(
         self, max_iter: int = 300, eps_abs: float = 1e-10, update_preconditioner: bool = False
@@ -304,6 +306,8 @@ class DaqpBackend:
     """
 
     name = "daqp"
+    uses_primal_guess = False
+    """DAQP warm-starts from its own working set, not from a primal guess."""
     _INF = 1e30
 
     def __init__(
@@ -691,8 +695,9 @@ class HqpSolver:
         r = Z.shape[1]
         H = wAZ.T @ wAZ if wAZ.shape[0] else np.zeros((r, r))
         g = -(wAZ.T @ res) if wAZ.shape[0] else np.zeros(r)
-        scale = max(1.0, float(np.trace(H)) / r)
-        H[np.diag_indices(r)] += self.regularisation * scale
+        if self.regularisation > 0.0:
+            scale = max(1.0, float(np.trace(H)) / r)
+            H[np.diag_indices(r)] += self.regularisation * scale
         if CkZ is not None and lk is not None and uk is not None:
             p = CkZ.shape[0]
             Hs = np.zeros((r + p, r + p))
@@ -713,7 +718,8 @@ class HqpSolver:
         else:
             C, lq, uq = CZ, lo_r, up_r
         nz = H.shape[0]
-        x_prev = self._x_prev.get(k)
+        wants_guess = getattr(self.backend, "uses_primal_guess", True)
+        x_prev = self._x_prev.get(k) if wants_guess else None
         z_guess = None
         if x_prev is not None and x_prev.shape == x0.shape:
             z_guess = np.zeros(nz)
@@ -754,7 +760,8 @@ class HqpSolver:
             raise SolverError("QP not solved", level_index=k, level_name=L.name,
                               status=result.status, qp=failed, context=_context(problem))
         z = result.z[:r]
-        self._x_prev[k] = x0 + Z @ z
+        if wants_guess:
+            self._x_prev[k] = x0 + Z @ z
         return z, result.iterations, result.dual[:nh] if result.dual is not None else None
 
 

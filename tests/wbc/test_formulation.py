@@ -194,3 +194,133 @@ def test_non_finite_task_target_names_the_task(robot):
                                                                      tasks, terms)
     with pytest.raises(NonFiniteInput, match=r"level 2 \(torso_linear\)\.b \(task 'base_linear'"):
         HqpSolver("daqp").solve(problem)
+
+
+# ------------------------------------------------------------------------------------------
+# The fast path (LevelBuilder.build_rows, used by WholeBodyController.compute) builds exactly
+# the levels of the Task-based path.
+
+
+def _phase_cases(robot):
+    feet = list(robot.desc.feet)
+    prongs = list(robot.prong_frame_ids)
+    return [
+        ("stand", robot.q_stand(), feet, (), {}),
+        ("prongs", robot.q_on_prongs(), feet + prongs, (), {}),
+        ("blend_out_LF", robot.q_on_prongs(), feet + prongs, (), {"LF_FOOT": 5.0}),
+        ("free_front", robot.q_on_prongs(), ["LH_FOOT", "RH_FOOT", *prongs], FRONT, {}),
+    ]
+
+
+@pytest.mark.parametrize("case", range(4))
+def test_build_rows_equals_task_build(robot, case):
+    from wbc.formulation import MotionRows
+
+    name, q, names, swing, caps = _phase_cases(robot)[case]
+    data = robot.new_data()
+    v = 0.1 * np.random.default_rng(case).normal(size=robot.nv)
+    terms = compute_terms(robot.model, data, q, v)
+    contacts = [Contact(n, i, fz_max_N=caps.get(n, math.inf))
+                for n, i in zip(names, robot.contact_frame_ids(names), strict=True)]
+    tasks = motion_tasks(robot, data, q, contacts, swing)
+    builder = LevelBuilder(robot.model, robot.tau_max_Nm, robot.desc.friction)
+    ref = builder.build(data, q, v, contacts, tasks, terms)
+    nv = robot.nv
+    motion = [[MotionRows(t.name, t.A[:, :nv], t.b) for t in lv] for lv in tasks[:3]]
+    for _ in range(2):  # the second build comes from the cached template
+        fast = builder.build_rows(data, q, v, contacts, motion, terms.M, terms.h)
+        for L1, L2 in zip(ref.levels, fast.levels, strict=True):
+            for f in ("A", "b", "w", "C", "lb", "ub"):
+                np.testing.assert_array_equal(getattr(L1, f), getattr(L2, f),
+                                              err_msg=f"{name}: level {L1.name}.{f}")
+            assert (L1.name, L1.task_names, L1.eq_rows, L1.in_rows) == (
+                L2.name, L2.task_names, L2.eq_rows, L2.in_rows)
+        np.testing.assert_array_equal(ref.torque_map, fast.torque_map)
+        np.testing.assert_array_equal(ref.torque_offset, fast.torque_offset)
+    # the stacked rows are the levels' rows, and residuals from them match the per-level ones
+    st = fast.stacked
+    assert st is not None and st.starts[-1] == st.A.shape[0]
+    for i, L in enumerate(fast.levels):
+        np.testing.assert_array_equal(st.A[st.starts[i]:st.starts[i + 1]], L.A)
+    sol_ref = HqpSolver("daqp").solve(ref)
+    sol_fast = HqpSolver("daqp").solve(fast)
+    np.testing.assert_array_equal(sol_ref.x, sol_fast.x)
+    for r1, r2 in zip(sol_ref.levels, sol_fast.levels, strict=True):
+        assert r1.status == r2.status
+        assert math.isclose(r1.residual, r2.residual, rel_tol=1e-9, abs_tol=1e-12)
+    # a new problem never aliases the previous one's arrays
+    fast2 = builder.build_rows(data, q, v, contacts, motion, terms.M, terms.h)
+    assert not np.shares_memory(fast2.stacked.A, fast.stacked.A)
+    assert not np.shares_memory(fast2.levels[0].C, fast.levels[0].C)
+
+
+def test_build_rows_checks_inputs(robot):
+    from wbc.formulation import MotionRows
+
+    q = robot.q_stand()
+    data = robot.new_data()
+    v = np.zeros(robot.nv)
+    terms = compute_terms(robot.model, data, q, v)
+    contacts = contacts_for(robot, robot.desc.feet)
+    builder = LevelBuilder(robot.model, robot.tau_max_Nm, robot.desc.friction)
+    with pytest.raises(ValueError, match="3 lists"):
+        builder.build_rows(data, q, v, contacts, [[], []], terms.M, terms.h)
+    bad = q.copy()
+    bad[8] = math.nan
+    with pytest.raises(NonFiniteInput, match="q"):
+        builder.build_rows(data, bad, v, contacts, [[], [], []], terms.M, terms.h)
+    J = np.zeros((3, robot.nv))
+    p = builder.build_rows(data, q, v, contacts, [[MotionRows("a", J, np.ones(3))], [], []],
+                           terms.M, terms.h)
+    assert p.levels[1].task_names == ("a",) and p.levels[2].n_eq == 0
+
+
+def test_controller_compute_builds_the_task_levels(robot):
+    """WholeBodyController.compute (fast path) = the Task builders + LevelBuilder.build."""
+    from wbc.controller import PhaseTargets, SwingTarget, WholeBodyController, rotation_rpy
+
+    ctrl = WholeBodyController(robot, 400.0, backend="daqp")
+    q = robot.q_on_prongs()
+    v = 0.05 * np.random.default_rng(7).normal(size=robot.nv)
+    prongs = tuple(robot.prong_frame_ids)
+    foot_p = np.array([0.35, 0.2, 0.12])
+    targets = PhaseTargets(
+        phase="FREE_FRONT_LEGS", contacts=("LH_FOOT", "RH_FOOT", *prongs),
+        fz_max_N={"LH_FOOT": 40.0, prongs[0]: math.inf},
+        base_p_world=q[:3] + np.array([0.0, 0.0, -0.01]), base_v_world=np.array([0.0, 0, 0.02]),
+        base_a_world=np.array([0.0, 0.0, 0.1]), base_R_world=rotation_rpy(0.05, 0.0, 0.0),
+        base_w_world=np.array([0.1, 0.0, 0.0]),
+        swing={"LF_FOOT": SwingTarget(foot_p, np.array([0.0, 0, 0.1]), np.array([0.0, 0, 1.0]))})
+    out = ctrl.compute(q, v, targets)
+    fast = ctrl.last_problem
+    assert fast is not None
+    assert [c.fz_max_N for c in fast.contacts] == [40.0, math.inf, math.inf, math.inf]
+    data = robot.new_data()
+    terms = compute_terms(robot.model, data, q, v)
+    contacts = list(fast.contacts)
+    lay = VariableLayout(robot.nv, len(contacts))
+    g = targets.gains
+    base = robot.base_frame_id
+    ang = base_angular_acceleration_task(robot.model, data, lay, base, targets.base_R_world,
+                                         g.ang_kp, g.ang_kd, omega_world_ref=targets.base_w_world)
+    lin = base_linear_acceleration_task(robot.model, data, lay, base, targets.base_p_world,
+                                        g.base_kp, g.base_kd, v_world_ref=targets.base_v_world,
+                                        a_world_ref=targets.base_a_world)
+    s = targets.swing["LF_FOOT"]
+    sw = swing_foot_task(robot.model, data, lay, robot.foot_contact_frame_ids["LF_FOOT"], s.p,
+                         g.swing_kp, g.swing_kd, v_world_ref=s.v, a_world_ref=s.a,
+                         name="swing_LF_FOOT")
+    ref = LevelBuilder(robot.model, robot.tau_max_Nm, robot.desc.friction).build(
+        data, q, v, contacts, [[ang], [lin], [sw], []], terms)
+    for L1, L2 in zip(ref.levels, fast.levels, strict=True):
+        for f in ("A", "b", "w", "C", "lb", "ub"):
+            np.testing.assert_allclose(getattr(L2, f), getattr(L1, f), rtol=1e-12, atol=1e-12,
+                                       err_msg=f"level {L1.name}.{f}")
+        assert L1.task_names == L2.task_names
+    np.testing.assert_allclose(out.task_errors["base_orientation"], ang.motion.error, atol=1e-15)
+    np.testing.assert_allclose(out.task_errors["swing_LF_FOOT"], sw.motion.error, atol=1e-15)
+    assert set(out.forces_N) == set(targets.contacts)
+    assert out.forces_N["LH_FOOT"][2] <= 40.0 + 1e-6
+    bad = PhaseTargets(**{**targets.__dict__, "fz_max_N": {"LH_FOOT": math.nan}})
+    with pytest.raises(ValueError, match="fz_max_N"):
+        ctrl.compute(q, v, bad)

@@ -15,7 +15,10 @@ JSON object on the last line). Every figure is measured when the script runs:
    thread competes for the GIL here, so these are upper bounds.
 2. ``replay``: the recorded ``(q, v, targets)`` of the first closed-loop run replayed through a
    fresh :meth:`wbc.controller.WholeBodyController.compute` per backend, in order (warm starts
-   as in the loop), with no sim thread: the controller figures to compare with the targets.
+   as in the loop), with no sim thread: the controller figures to compare with the targets
+   (``compute_cpu``: the thread's CPU time of the call, which preemption by other processes
+   of this shared machine does not inflate). The recordings are frozen out of the garbage
+   collector's scans (``gc.freeze``) during the replays.
 3. ``replay_tick``: the recorded bus readings (joint states, IMU) replayed through a fresh
    :class:`WbcTrial` (estimator -> phases -> controller -> command), no sim thread: the whole
    tick without the bus I/O.
@@ -67,20 +70,11 @@ from wbc.loop import ControlLoop, StageTimer  # noqa: E402
 from wbc.phases import Phase, PhaseConfig  # noqa: E402
 from wbc.trial import ScriptStep, WbcTrial, default_script  # noqa: E402
 
-LOCKSTEP_STALE_S = 1.0
-"""Staleness limit of the supervisor in these runs [s]: in lockstep the bus waits for the sim's
-physics, so frame ages are wall time of a paused plant (a 50 ms hiccup of this shared machine
-latched the default 50 ms limit); the driver's silence timeout (1 s) is kept instead."""
-
 
 def make_trial(desc: RobotDescription, backend: str,
                script: tuple[ScriptStep, ...] | None) -> WbcTrial:
-    """The trial with the supervisor's staleness limits set for lockstep pacing."""
-    from safety.supervisor import SafetyConfig, Supervisor
-
-    sup = Supervisor(desc.joint_names, desc.tau_max_Nm, desc.actuator.max_temperature_C,
-                     SafetyConfig(max_stale_s=LOCKSTEP_STALE_S, max_imu_stale_s=LOCKSTEP_STALE_S))
-    return WbcTrial(desc, RATE_HZ, script=script, backend=backend, supervisor=sup)
+    """The trial as run_robot builds it (its default supervisor, estimator and phases)."""
+    return WbcTrial(desc, RATE_HZ, script=script, backend=backend)
 
 PHASES = tuple(p.value for p in (Phase.STAND, Phase.LOWER_TO_PRONGS, Phase.ON_PRONGS,
                                  Phase.FREE_FRONT_LEGS, Phase.PLACE_FEET,
@@ -337,19 +331,23 @@ def replay_controller(desc: RobotDescription, rec: Record, backend: str) -> dict
     for q, v, tg in rec.compute_inputs[:50]:  # first-call costs (imports, allocations)
         warm.compute(q, v, tg)
     n = len(rec.compute_inputs)
-    model, build, solve, wall = (np.empty(n) for _ in range(4))
+    model, build, solve, wall, cpu = (np.empty(n) for _ in range(5))
     status: dict[str, int] = {}
+    cpu_clock = time.thread_time
     for i, (q, v, tg) in enumerate(rec.compute_inputs):
+        c0 = cpu_clock()
         t0 = _perf()
         out = ctrl.compute(q, v, tg)
         wall[i] = _perf() - t0
+        cpu[i] = cpu_clock() - c0
         ts = out.times_s
         model[i], build[i], solve[i] = ts["model"], ts["build"], ts["solve"]
         for s in out.level_status:
             status[s] = status.get(s, 0) + 1
     phases = [tg.phase for _, _, tg in rec.compute_inputs]
     figs = by_phase(phases, {"model": model, "build": build, "solve": solve,
-                             "controller": model + build + solve, "compute": wall})
+                             "controller": model + build + solve, "compute": wall,
+                             "compute_cpu": cpu})
     return {"recorded_with": rec.backend, "ticks": n, "fallback_solves": ctrl.fallback_solves,
             "level_status_counts": status, "phases": figs}
 
@@ -577,8 +575,13 @@ def run(seconds: float, backends: Sequence[str], minutes: float, tsid_ticks: int
         recs[b] = run_closed_loop(desc, b, seconds)
         res["closed_loop"][b] = closed_loop_figures(recs[b])
     base = recs[backends[0]]
+    # The recordings are a large heap of this bench's own making: freeze them so that the
+    # garbage collector's full passes do not scan them during the timed replays.
+    gc.collect()
+    gc.freeze()
     res["replay"] = {b: replay_controller(desc, base, b) for b in backends}
     res["replay_tick"] = {b: replay_tick(desc, base, b) for b in backends}
+    gc.unfreeze()
     for r in recs.values():
         r.compute_inputs.clear()
         r.readings.clear()
@@ -626,7 +629,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                                       "tick"))
         for b, f in res["replay"].items():
             print_table(f"controller replay, {b} (recorded with {f['recorded_with']})",
-                        f["phases"], ("model", "build", "solve", "controller", "compute"))
+                        f["phases"], ("model", "build", "solve", "controller", "compute",
+                                      "compute_cpu"))
         for b, f in res["replay_tick"].items():
             print_table(f"whole-tick replay, {b}", f["phases"],
                         ("estimate", "controller", "control", "tick"))

@@ -109,7 +109,8 @@ def check_socketcan(desc: RobotDescription, prefix: str = "") -> list[str]:
         name = f"{prefix}{b.name}"
         state = Path(f"/sys/class/net/{name}/operstate")
         if not state.exists():
-            problems.append(f"CAN interface {name} does not exist (bring it up with deploy/setup_can.sh)")
+            problems.append(f"CAN interface {name} does not exist "
+                            "(bring it up with deploy/setup_can.sh)")
             continue
         flags = int(Path(f"/sys/class/net/{name}/flags").read_text(), 16)
         if not flags & 0x1:

@@ -413,11 +413,17 @@ def bench_tsid(desc: RobotDescription, n_ticks: int) -> dict[str, Any]:
                            "15 minutes here (PITFALLS: the PyPI 1.10.0 wheel crashes with pin "
                            "4.1), so this bench does not install it. Build it from source to "
                            "compare."}
-    return _bench_tsid_standing(desc, n_ticks)
+    try:
+        return _bench_tsid_standing(desc, n_ticks)
+    except Exception as exc:  # a TSID build this bench was never run against: report, go on
+        return {"failed": f"{type(exc).__name__}: {exc}"}
 
 
 def _bench_tsid_standing(desc: RobotDescription, n_ticks: int) -> dict[str, Any]:
-    """TSID standing on 4 point contacts: CoM + base orientation + posture tasks, one QP."""
+    """TSID standing on 4 point contacts: CoM and posture tasks in one weighted QP.
+
+    Written against the TSID 1.x Python API (demo_quadruped); not run here (tsid absent).
+    """
     import tsid
 
     from wbc.model import build_model

@@ -84,6 +84,9 @@ class RobotLink:
         viewer_log_dir: Where the viewer's stdout/stderr go (default: a temporary directory,
             kept until :meth:`stop`).
         python: Interpreter of the viewer child (default: this one).
+        viewer_nice: Niceness added to the viewer child (``nice -n``; 0: none). The viewer is
+            not real-time; on a small machine it must not take CPU from the control loop
+            (tools/bench_telemetry.py measures the loop's overruns with it attached).
     """
 
     def __init__(self, robot: str, zenoh_config_path: Path | None, listen: Sequence[str],
@@ -93,7 +96,8 @@ class RobotLink:
                  viewer_password_file: Path | None = None,
                  publisher_config: PublisherConfig | None = None,
                  viewer_start_timeout_s: float = 90.0, viewer_stop_timeout_s: float = 60.0,
-                 viewer_log_dir: Path | None = None, python: str | None = None) -> None:
+                 viewer_log_dir: Path | None = None, python: str | None = None,
+                 viewer_nice: int = 10) -> None:
         topic_key(robot, "state")  # validates the name
         self.robot = robot
         self.zenoh_config_path = zenoh_config_path
@@ -110,6 +114,9 @@ class RobotLink:
         self.viewer_stop_timeout_s = viewer_stop_timeout_s
         self.viewer_log_dir = viewer_log_dir
         self.python = python or sys.executable
+        if not 0 <= viewer_nice <= 19:
+            raise ValueError(f"viewer_nice: expected 0..19, got {viewer_nice}")
+        self.viewer_nice = viewer_nice
         self.session: zenoh.Session | None = None
         self.publisher: TelemetryPublisher | None = None
         self.commands: Any | None = None
@@ -294,6 +301,8 @@ class RobotLink:
             log_dir.mkdir(parents=True, exist_ok=True)
         self._viewer_out, self._viewer_err = log_dir / "viewer.out", log_dir / "viewer.err"
         cmd = self.viewer_command()
+        if self.viewer_nice:
+            cmd = ["nice", "-n", str(self.viewer_nice), *cmd]
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO), env.get("PYTHONPATH"))
                                             if p)

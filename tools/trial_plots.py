@@ -122,6 +122,8 @@ class TrialRecord:
         knee_tau_Nm: LF_KFE torque as measured by the actuator and sent over CAN [N·m].
         tau_ratio_cmd: Commanded max_j |τ_j| / τ̄_j of the tick (nan on the safe path).
         push_N: Push force on the base, world [N] (N, 3).
+        prong_force_x_N: Sum of the ground's x-force on the prongs, world [N] (ground truth).
+        foot_force_x_N: Sum of the ground's x-force on the feet, world [N] (ground truth).
         summary: :meth:`WbcTrial.summary` at the end.
         counters: The bank's counters at the end (cone violations, saturation...).
         wall_s: Wall time of the loop [s].
@@ -136,6 +138,8 @@ class TrialRecord:
     knee_tau_Nm: list[float] = field(default_factory=list)
     tau_ratio_cmd: list[float] = field(default_factory=list)
     push_N: list[FloatArray] = field(default_factory=list)
+    prong_force_x_N: list[float] = field(default_factory=list)
+    foot_force_x_N: list[float] = field(default_factory=list)
     summary: dict[str, Any] = field(default_factory=dict)
     counters: dict[str, float] = field(default_factory=dict)
     wall_s: float = 0.0
@@ -145,7 +149,9 @@ class TrialRecord:
         return {"t_s": np.asarray(self.t_s), "base_pos_m": np.asarray(self.base_pos_m),
                 "knee_tau_Nm": np.asarray(self.knee_tau_Nm),
                 "tau_ratio_cmd": np.asarray(self.tau_ratio_cmd),
-                "push_N": np.asarray(self.push_N)}
+                "push_N": np.asarray(self.push_N),
+                "prong_force_x_N": np.asarray(self.prong_force_x_N),
+                "foot_force_x_N": np.asarray(self.foot_force_x_N)}
 
 
 @contextmanager
@@ -207,6 +213,9 @@ def run_closed_loop(desc: RobotDescription, spec: RunSpec) -> TrialRecord:
                 rec.prong_clearance_m[p].append(float(site[s][2]) - prong_r[p])
             rec.knee_tau_Nm.append(float(st.tau[knee]))
             rec.push_N.append(bank.push_force_N().copy())
+            forces = bank.contact_forces()
+            rec.prong_force_x_N.append(float(sum(forces[p][0] for p in prongs)))
+            rec.foot_force_x_N.append(float(sum(forces[f][0] for f in feet)))
             last = trial.last
             cmd = trial(tick, t, st, imu, timer)
             out = trial.last
@@ -304,7 +313,9 @@ def push_figures(rec: TrialRecord, push: PushProfile) -> dict[str, Any]:
         |τ − baseline| in the hold), ``torque_amplification_peak_NmPerN`` (that / F),
         ``disp_x_hold_mean_mm``,
         ``disp_x_peak_mm`` (max |Δx| in the hold), ``compliance_mm_per_N`` (mean Δx / F),
-        ``disp_after_release_mm`` (|Δx| at the end of the run), ``force_N``, ``phase_at_push``.
+        ``disp_after_release_mm`` (|Δx| at the end of the run), ``force_N``, ``phase_at_push``,
+        ``prong_force_x_hold_mean_N`` / ``foot_force_x_hold_mean_N`` (the ground's x-force on
+        the prongs / feet in the hold, ground truth: who carries the push).
     """
     a = rec.arrays()
     t = a["t_s"]
@@ -337,6 +348,8 @@ def push_figures(rec: TrialRecord, push: PushProfile) -> dict[str, Any]:
         "disp_x_hold_mean_mm": round(float(dx_mm[hold].mean()), 3),
         "disp_x_peak_mm": round(float(np.abs(dx_mm[hold]).max()), 3),
         "compliance_mm_per_N": sig(float(dx_mm[hold].mean()) / f_peak),
+        "prong_force_x_hold_mean_N": round(float(a["prong_force_x_N"][hold].mean()), 3),
+        "foot_force_x_hold_mean_N": round(float(a["foot_force_x_N"][hold].mean()), 3),
         "disp_after_release_mm": (round(float(abs(dx_mm[-1])), 3)
                                   if t[-1] >= push.end_s else None),
         "max_abs_tau_ratio_cmd": round(float(np.nanmax(a["tau_ratio_cmd"])), 4),
@@ -386,7 +399,7 @@ def plot_phases(rec: TrialRecord, path: Path) -> Path:
     ax.plot(t, a["base_pos_m"][:, 2], "k", lw=1.2, label="base height")
     ax.set_ylabel("base z [m]")
     handles, labels = ax.get_legend_handles_labels()
-    fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.955), ncol=4,
+    fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.96), ncol=4,
                fontsize=8)
     ax.grid(alpha=0.3)
     ax = axes[1]
@@ -408,7 +421,7 @@ def plot_phases(rec: TrialRecord, path: Path) -> Path:
     ax.grid(alpha=0.3)
     fig.suptitle("Prong trial closed over CAN (sim bank, lockstep, 400 Hz): ground truth",
                  y=0.99)
-    fig.tight_layout(rect=(0.0, 0.0, 1.0, 0.89))
+    fig.tight_layout(rect=(0.0, 0.0, 1.0, 0.925))
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -547,8 +560,9 @@ def print_report(res: dict[str, Any]) -> None:
             print(f"  {k:9s} peak |τ_{KNEE}| {p['peak_knee_tau_Nm']:.2f} N·m, Δτ "
                   f"{p['knee_delta_Nm']:+.2f} N·m ({p['torque_amplification_NmPerN']:.3g} N·m/N),"
                   f" Δx {p['disp_x_hold_mean_mm']:+.2f} mm ({p['compliance_mm_per_N']:.3g} "
-                  f"mm/N), after release {p['disp_after_release_mm']} mm, phase "
-                  f"{p['phase_at_push']}")
+                  f"mm/N), after release {p['disp_after_release_mm']} mm, ground x-force "
+                  f"prongs {p['prong_force_x_hold_mean_N']:+.1f} N / feet "
+                  f"{p['foot_force_x_hold_mean_N']:+.1f} N, phase {p['phase_at_push']}")
         print(f"  compare {res['push']['compare']}")
     for k, v in res["figures"].items():
         print(f"figure {k}: {v}")

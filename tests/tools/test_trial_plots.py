@@ -14,6 +14,7 @@ PUSH_KEYS = {"force_N", "phase_at_push", "peak_knee_tau_Nm", "knee_tau_before_Nm
              "knee_tau_hold_mean_Nm", "knee_delta_Nm", "torque_amplification_NmPerN",
              "knee_dev_peak_Nm", "torque_amplification_peak_NmPerN", "disp_x_hold_mean_mm",
              "disp_x_peak_mm", "compliance_mm_per_N", "disp_after_release_mm",
+             "prong_force_x_hold_mean_N", "foot_force_x_hold_mean_N",
              "max_abs_tau_ratio_cmd", "controller_fault", "bank", "sim_s", "wall_s"}
 
 

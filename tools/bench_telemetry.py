@@ -392,13 +392,14 @@ class Probe:
 
 def wait_matching(session: Any, robot: str, timeout_s: float) -> bool:
     """Wait until a subscriber matches the robot's ``state`` key (or the timeout)."""
+    from tools.telemetry.robot_link import subscriber_matches
     from tools.telemetry.schema import topic_key
 
     probe = session.declare_publisher(topic_key(robot, "state"))
     try:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            if probe.matching_status.matching:
+            if subscriber_matches(probe):
                 return True
             time.sleep(0.02)
         return False

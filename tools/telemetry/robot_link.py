@@ -313,7 +313,7 @@ class RobotLink:
         probe = self.session.declare_publisher(topic_key(self.robot, "state"))
         try:
             deadline = time.monotonic() + self.viewer_start_timeout_s
-            while not probe.matching_status.matching:
+            while not subscriber_matches(probe):
                 if self.viewer.poll() is not None:
                     raise RobotLinkError(
                         f"viewer exited with code {self.viewer.returncode} before it "
@@ -327,6 +327,7 @@ class RobotLink:
             probe.undeclare()
 
     def _viewer_stderr_tail(self, n: int = 2000) -> str:
+        """The last ``n`` characters of the viewer's stderr."""
         try:
             return (self._viewer_err.read_text(errors="replace")[-n:]
                     if self._viewer_err else "")
@@ -366,6 +367,15 @@ class RobotLink:
             self._viewer_summary = json.loads(lines[-1]) if lines else None
         except (OSError, ValueError) as exc:
             log.warning("viewer summary unreadable: %s", exc)
+
+
+def subscriber_matches(publisher: Any) -> bool:
+    """Whether a subscriber matches ``publisher`` (zenoh 1.10: ``matching_status.matching``).
+
+    zenoh's stub types ``matching_status`` as bool; at run time it is a MatchingStatus.
+    """
+    status = publisher.matching_status
+    return bool(getattr(status, "matching", status))
 
 
 # ---------------------------------------------------------------------- snapshot mapping
@@ -493,5 +503,12 @@ def stage_times_from(timer: Any, stages: Iterable[str] | None = None) -> dict[st
     return {s: float(timer.last(s)) for s in names}
 
 
-__all__ = ["CONTACT_THRESHOLD_N", "RobotLink", "RobotLinkError", "can_counters_from",
-           "snapshot_from_loop", "stage_times_from"]
+__all__ = [
+    "CONTACT_THRESHOLD_N",
+    "RobotLink",
+    "RobotLinkError",
+    "can_counters_from",
+    "snapshot_from_loop",
+    "stage_times_from",
+    "subscriber_matches",
+]

@@ -99,7 +99,8 @@ class RerunTelemetryLogger:
             path = f"world/robot/{p.joint}/{p.name}"
             q = pin.Quaternion(p.rotation)
             xyzw = [q.x, q.y, q.z, q.w]
-            rec.log(path, rr.Transform3D(translation=p.translation_m, quaternion=xyzw),
+            rec.log(path, rr.Transform3D(translation=p.translation_m,
+                                         quaternion=rr.Quaternion(xyzw=xyzw)),
                     static=True)
             color = (230, 120, 40) if p.kind == "capsule" else (170, 170, 190)
             if p.kind == "box":
@@ -162,7 +163,8 @@ class RerunTelemetryLogger:
         q = np.asarray(f["q"], dtype=float)
         poses = self.model.joint_poses(q)
         for joint, (pos, quat) in poses.items():
-            rec.log(f"world/robot/{joint}", rr.Transform3D(translation=pos, quaternion=quat))
+            rec.log(f"world/robot/{joint}",
+                    rr.Transform3D(translation=pos, quaternion=rr.Quaternion(xyzw=quat)))
         self._trajectory.append(q[:3].copy())
         rec.log("world/base_trajectory", rr.LineStrips3D([np.array(self._trajectory)],
                                                          colors=[(60, 120, 230)]))

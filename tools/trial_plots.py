@@ -201,9 +201,9 @@ def run_closed_loop(desc: RobotDescription, spec: RunSpec) -> TrialRecord:
         drv = ActuatorDriver(desc, buses, silence_timeout_s=1.0)
         tau_max = desc.tau_max_Nm
 
-        def handler(tick: int, t: float, st: JointState, imu: ImuSample,
+        def handler(tick: int, t_s: float, state: JointState, imu: ImuSample,
                     timer: StageTimer) -> JointCommand:
-            # the bank waits for this tick's commands: its state is the one ``st`` reports
+            # the bank waits for this tick's commands: its state is the one ``state`` reports
             rec.t_s.append(float(bank.t_s))
             rec.base_pos_m.append(bank.q_pin()[:3].copy())
             site = bank.data.site_xpos
@@ -211,13 +211,13 @@ def run_closed_loop(desc: RobotDescription, spec: RunSpec) -> TrialRecord:
                 rec.foot_clearance_m[f].append(float(site[s][2]) - r_foot)
             for p, s in prongs.items():
                 rec.prong_clearance_m[p].append(float(site[s][2]) - prong_r[p])
-            rec.knee_tau_Nm.append(float(st.tau[knee]))
+            rec.knee_tau_Nm.append(float(state.tau[knee]))
             rec.push_N.append(bank.push_force_N().copy())
             forces = bank.contact_forces()
             rec.prong_force_x_N.append(float(sum(forces[p][0] for p in prongs)))
             rec.foot_force_x_N.append(float(sum(forces[f][0] for f in feet)))
             last = trial.last
-            cmd = trial(tick, t, st, imu, timer)
+            cmd = trial(tick, t_s, state, imu, timer)
             out = trial.last
             fresh = out is not None and out is not last and trial.fault is None
             rec.tau_ratio_cmd.append(float(np.max(np.abs(out.tau_Nm) / tau_max))

@@ -292,6 +292,8 @@ class ActuatorDriver:
                 if msg is not None:
                     self._handle(b, msg)
                     self._drain_bus(b)
+            if self._answered.all():
+                self._drain_all()  # what came meanwhile on the other buses (the IMU's)
         now = self.clock()
         if self._sent_once:
             if self.counters.imu_frames == self._imu_frames_seen:

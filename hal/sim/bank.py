@@ -238,6 +238,7 @@ class SimBank:
         self._any_command = False
         self._next_heartbeat = 0.0
         self._imu_counter = 0
+        self._imu_cache: tuple[float, Any] | None = None
         self._emcy_counter = 0
         self.t_s = 0.0
         self._tau = np.zeros(self.n)
@@ -403,7 +404,13 @@ class SimBank:
         quat = d.sensordata[ix.imu_quat_adr:ix.imu_quat_adr + 4]
         gyro = d.sensordata[ix.imu_gyro_adr:ix.imu_gyro_adr + 3]
         acc = d.sensordata[ix.imu_accel_adr:ix.imu_accel_adr + 3]
-        reading = self.imu.sample(quat, gyro, acc, self.t_s)
+        # one IMU sample per physics instant: re-sending the state (idle reporting, realtime
+        # answers) repeats it instead of drawing new noise, so lockstep runs stay deterministic
+        if self._imu_cache is not None and self._imu_cache[0] == self.t_s:
+            reading = self._imu_cache[1]
+        else:
+            reading = self.imu.sample(quat, gyro, acc, self.t_s)
+            self._imu_cache = (self.t_s, reading)
         if reading is None:
             return
         self._imu_counter = reading.counter & 0xFF

@@ -171,3 +171,14 @@ def test_estop_switches_to_damping_and_stays(anymal) -> None:
     assert np.all(held == 1)
     assert trial.supervisor.latched is not None and "estop" in trial.supervisor.latched
     assert any(e.source == "estop" for e in trial.supervisor.events)
+
+
+@pytest.mark.slow
+def test_lockstep_closed_loop_is_deterministic(anymal) -> None:
+    push = PushProfile(force_N=(20.0, 10.0, 0.0), start_s=0.3, ramp_s=0.3, hold_s=0.5)
+    a = run_trial(anymal, 1.5, script=(), push=push)
+    b = run_trial(anymal, 1.5, script=(), push=push)
+    qa = np.array([r["q"] for r in a.rows])
+    qb = np.array([r["q"] for r in b.rows])
+    assert qa.shape == qb.shape
+    assert np.array_equal(qa, qb)

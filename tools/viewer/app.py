@@ -114,6 +114,11 @@ def run(args: argparse.Namespace, stop: threading.Event) -> dict[str, Any]:
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                 start_new_session=True)
         children.append(web)
+        log.warning("web viewer on http://127.0.0.1:%d: the page itself (not this process) "
+                    "asks tel.rerun.io (usage statistics, no off switch), fonts.googleapis.com, "
+                    "api.github.com and app.rerun.io; block them in the browser, e.g. chromium "
+                    "--host-resolver-rules='MAP * ~NOTFOUND, EXCLUDE 127.0.0.1' (docs/"
+                    "telemetry.md)", args.web_port)
         _wait_port("127.0.0.1", args.grpc_port, timeout_s=30.0)
         rec.connect_grpc(f"rerun+http://127.0.0.1:{args.grpc_port}/proxy",
                          default_blueprint=bp)

@@ -298,8 +298,16 @@ def probe_main(args: argparse.Namespace) -> int:
     """Subscribe, log into Rerun like the viewer, stamp each state message; write JSON."""
     from tools.viewer.rerun_env import prepare_rerun_environment
 
-    state_dir = tempfile.mkdtemp(prefix="prong-bench-rerun-")
-    prepare_rerun_environment(state_dir)
+    def _on_term(signum: int, _frame: Any) -> None:
+        raise SystemExit(128 + signum)  # unwinds: the state directory is removed
+
+    signal.signal(signal.SIGTERM, _on_term)
+    with tempfile.TemporaryDirectory(prefix="prong-bench-rerun-") as state_dir:
+        prepare_rerun_environment(state_dir)
+        return _probe(args)
+
+
+def _probe(args: argparse.Namespace) -> int:
     import rerun as rr
     import zenoh
 
@@ -378,16 +386,20 @@ class Probe:
         return dict(json.loads(self.out.read_text()))
 
     def kill(self) -> None:
-        """SIGCONT then SIGKILL the probe's process group; reap."""
-        for sig in (signal.SIGCONT, signal.SIGKILL):
+        """SIGCONT + SIGTERM the probe's process group, SIGKILL after 10 s; reap."""
+        for sig in (signal.SIGCONT, signal.SIGTERM):
             try:
                 os.killpg(self.proc.pid, sig)
             except ProcessLookupError:
-                break
+                return
         try:
             self.proc.wait(10)
         except subprocess.TimeoutExpired:
-            log.error("probe %d did not die", self.proc.pid)
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                log.error("probe %d did not die", self.proc.pid)
 
 
 def wait_matching(session: Any, robot: str, timeout_s: float) -> bool:

@@ -258,6 +258,7 @@ class WbcTrial:
             "events": [{"t_s": round(e.t_s, 4), "kind": e.kind, "message": e.message}
                        for e in self.phases.events],
             "controller_fault": self.fault,
+            "safety_latched": self.supervisor.latched,
             "safety_events": [{"t_s": round(e.t_s, 4), "severity": e.severity.name,
                                "source": e.source, "message": e.message}
                               for e in self.supervisor.events],

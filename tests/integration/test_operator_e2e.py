@@ -1,0 +1,75 @@
+"""Acceptance (tools + wbc): operator commands reach the running robot process over Zenoh.
+
+run_robot runs the sim (lockstep, in-process virtual CAN) with telemetry on a loopback port (scouting
+off); the operator CLI, a separate process, asks for the lowering, reads the status, and
+e-stops. The robot's summary shows what the phase logic and the supervisor did.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _operator(cmd: str, endpoint: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "tools.operator", cmd, "--connect", endpoint,
+                           "--operator", "test", "--timeout", "5"], cwd=REPO,
+                          capture_output=True, text=True, timeout=60)
+
+
+@pytest.mark.slow
+def test_operator_lowers_then_estops_the_robot(tmp_path: Path) -> None:
+    port = _free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    summary = tmp_path / "summary.json"
+    robot = subprocess.Popen([sys.executable, str(REPO / "deploy" / "run_robot.py"), "--sim",
+                              "--trial", "stand", "--telemetry", "--listen", endpoint,
+                              "--suf-rate", "0", "--duration", "300",
+                              "--summary", str(summary)], cwd=REPO)
+    try:
+        deadline = time.monotonic() + 60
+        status = _operator("status", endpoint)
+        while status.returncode != 0 and time.monotonic() < deadline:
+            assert robot.poll() is None, "robot process exited early"
+            time.sleep(0.5)
+            status = _operator("status", endpoint)
+        assert status.returncode == 0, status.stdout + status.stderr
+        assert "STAND" in status.stdout
+        # refused: legs are freed only from ON_PRONGS
+        refused = _operator("free-front-legs", endpoint)
+        assert refused.returncode == 1 and "ON_PRONGS" in refused.stdout + refused.stderr
+        assert _operator("lower", endpoint).returncode == 0
+        deadline = time.monotonic() + 60
+        while "ON_PRONGS" not in _operator("status", endpoint).stdout:
+            assert time.monotonic() < deadline, "never reached ON_PRONGS"
+            time.sleep(0.5)
+        est = _operator("estop", endpoint)
+        assert est.returncode == 0, est.stdout + est.stderr
+        time.sleep(0.5)
+        assert "estop" in _operator("status", endpoint).stdout
+    finally:
+        robot.terminate()
+        try:
+            robot.wait(60)
+        except subprocess.TimeoutExpired:
+            robot.kill()
+            robot.wait(10)
+    s = json.loads(summary.read_text())
+    assert [p["phase"] for p in s["phases"]][:3] == ["STAND", "LOWER_TO_PRONGS", "ON_PRONGS"]
+    assert "estop" in (s["safety_latched"] or "")
+    assert any(e["source"] == "estop" for e in s["safety_events"])
+    assert s["telemetry"]["commands"]["served"] >= 5

@@ -18,6 +18,7 @@ needs root). Without ``--sim`` the robot's SocketCAN buses are used.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import logging
 import os
@@ -390,6 +391,8 @@ def run(args: argparse.Namespace) -> int:
             log.info("actuators enabled; running %s", "until stopped" if args.duration is None
                      else f"for {args.duration} s")
             finished = getattr(trial, "finished", None)
+            gc.collect()
+            gc.freeze()  # long-lived objects out of the collector's way: no 10 ms pauses
             loop.run(args.duration, stop)
             if summary["exit_reason"] == "unknown":
                 summary["exit_reason"] = (

@@ -1,6 +1,6 @@
 """Acceptance (tools + wbc): operator commands reach the running robot process over Zenoh.
 
-run_robot runs the sim (lockstep, in-process virtual CAN) with telemetry on a loopback port (scouting
+run_robot runs the sim (lockstep, in-process virtual CAN) with telemetry on a loopback port
 off); the operator CLI, a separate process, asks for the lowering, reads the status, and
 e-stops. The robot's summary shows what the phase logic and the supervisor did.
 """

@@ -12,9 +12,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 COMMAND_VERSION = 1
-COMMANDS = ("lower", "rise", "free-front-legs", "lean-lift-left", "damping", "estop", "reset",
-            "status")
-"""Operator commands. ``estop`` is never rate-limited."""
+COMMANDS = ("lower", "rise", "free-front-legs", "lean-lift-left", "place-feet", "damping",
+            "estop", "reset", "status")
+"""Operator commands (``place-feet`` puts freed legs back down before ``rise``). ``estop`` is
+never rate-limited."""
 
 
 class CommandError(ValueError):

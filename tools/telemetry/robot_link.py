@@ -28,6 +28,7 @@ import json
 import logging
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -84,6 +85,8 @@ class RobotLink:
         viewer_log_dir: Where the viewer's stdout/stderr go (default: a temporary directory,
             kept until :meth:`stop`).
         python: Interpreter of the viewer child (default: this one).
+        viewer_idle: Run the viewer child under SCHED_IDLE (``chrt --idle``) so it only uses
+            CPU time the robot process does not want.
         viewer_nice: Niceness added to the viewer child (``nice -n``; 0: none). The viewer is
             not real-time; on a small machine it must not take CPU from the control loop
             (tools/bench_telemetry.py measures the loop's overruns with it attached).
@@ -97,7 +100,7 @@ class RobotLink:
                  publisher_config: PublisherConfig | None = None,
                  viewer_start_timeout_s: float = 90.0, viewer_stop_timeout_s: float = 60.0,
                  viewer_log_dir: Path | None = None, python: str | None = None,
-                 viewer_nice: int = 10) -> None:
+                 viewer_nice: int = 10, viewer_idle: bool = True) -> None:
         topic_key(robot, "state")  # validates the name
         self.robot = robot
         self.zenoh_config_path = zenoh_config_path
@@ -117,6 +120,7 @@ class RobotLink:
         if not 0 <= viewer_nice <= 19:
             raise ValueError(f"viewer_nice: expected 0..19, got {viewer_nice}")
         self.viewer_nice = viewer_nice
+        self.viewer_idle = viewer_idle
         self.session: zenoh.Session | None = None
         self.publisher: TelemetryPublisher | None = None
         self.commands: Any | None = None
@@ -303,6 +307,10 @@ class RobotLink:
         cmd = self.viewer_command()
         if self.viewer_nice:
             cmd = ["nice", "-n", str(self.viewer_nice), *cmd]
+        if self.viewer_idle and shutil.which("chrt"):
+            # SCHED_IDLE: the viewer only gets CPU time nobody else wants, so a recording on
+            # the robot's own machine cannot delay the control loop
+            cmd = ["chrt", "--idle", "0", *cmd]
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO), env.get("PYTHONPATH"))
                                             if p)

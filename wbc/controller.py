@@ -222,9 +222,17 @@ class WholeBodyController:
             sol = self.solver.solve(problem)
         except InfeasibleProblem:
             raise
-        except SolverError:
+        except SolverError as first:
             self.fallback_solves += 1
-            sol = self.fallback.solve(problem)
+            try:
+                sol = self.fallback.solve(problem)
+            except SolverError as second:
+                raise type(second)(
+                    f"the fallback backend ({self.fallback.backend.name}) failed too ({second}); "
+                    f"the primary ({self.solver.backend.name}) had: {first}",
+                    level_index=second.level_index,
+                    level_name=second.level_name, status=second.status, qp=second.qp,
+                    context=second.context) from first
         t3 = perf()
         forces_all = sol.forces.copy()
         forces = {c.name: forces_all[i] for i, c in enumerate(contacts)}

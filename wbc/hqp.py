@@ -299,8 +299,11 @@ class DaqpBackend:
     """DAQP (dual active set) with one workspace per (level, size), reusing its active set.
 
     Args:
-        iter_limit: Iteration cap per solve.
-        time_limit_s: Time cap per solve [s] (0 disables).
+        iter_limit: Iteration cap per solve (bounds the work of a solve deterministically).
+        time_limit_s: Wall-time cap per solve [s] (0, the default, disables it). DAQP measures
+            wall time, so on a loaded machine a preempted solve hit a 5 ms cap and failed
+            (exit flag -7) although it needed a few µs of work; the loop's deadline accounting
+            is the place for wall time, the iteration cap bounds the solve.
         primal_tol: Primal feasibility tolerance.
         eps_prox: Proximal-point regularisation (exact for semi-definite Hessians).
     """
@@ -313,7 +316,7 @@ class DaqpBackend:
     def __init__(
         self,
         iter_limit: int = 1000,
-        time_limit_s: float = 5e-3,
+        time_limit_s: float = 0.0,
         primal_tol: float = 1e-9,
         eps_prox: float = 1e-6,
     ) -> None:

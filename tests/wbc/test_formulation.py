@@ -324,3 +324,29 @@ def test_controller_compute_builds_the_task_levels(robot):
     bad = PhaseTargets(**{**targets.__dict__, "fz_max_N": {"LH_FOOT": math.nan}})
     with pytest.raises(ValueError, match="fz_max_N"):
         ctrl.compute(q, v, bad)
+
+
+def test_controller_falls_back_then_reports_both_backends(robot):
+    """A real backend capped at one iteration fails; the fallback takes over, or both fail."""
+    from wbc.controller import PhaseTargets, WholeBodyController
+    from wbc.errors import SolverError
+    from wbc.hqp import DaqpBackend, HqpSolver, ProxsuiteBackend
+
+    q = robot.q_on_prongs()
+    prongs = tuple(robot.prong_frame_ids)
+    targets = PhaseTargets(
+        phase="ON_PRONGS", contacts=(*robot.desc.feet, *prongs), fz_max_N={"LF_FOOT": 5.0},
+        base_p_world=q[:3].copy(), base_v_world=np.zeros(3), base_a_world=np.zeros(3),
+        base_R_world=np.eye(3), base_w_world=np.zeros(3), swing={})
+    v = np.zeros(robot.nv)
+    ctrl = WholeBodyController(robot, 400.0, backend="daqp")
+    good = ctrl.compute(q, v, targets)
+    assert "solved_qp" in good.level_status  # the 5 N cap binds: a QP runs
+    ctrl.solver = HqpSolver(DaqpBackend(iter_limit=1))
+    out = ctrl.compute(q, v, targets)
+    assert ctrl.fallback_solves == 1
+    np.testing.assert_allclose(out.tau_Nm, good.tau_Nm, atol=1e-5)
+    ctrl.fallback = HqpSolver(ProxsuiteBackend(max_iter=1))
+    with pytest.raises(SolverError, match=r"fallback backend \(proxsuite\).*primary \(daqp\)"):
+        ctrl.compute(q, v, targets)
+    assert ctrl.fallback_solves == 2

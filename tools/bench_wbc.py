@@ -299,6 +299,7 @@ def run_closed_loop(desc: RobotDescription, backend: str, seconds: float, *,
     s = trial.summary()
     rec.summary = {"phases": [p["phase"] for p in s["phases"]],
                    "trial_finished": s["trial_finished"], "controller_fault": s["controller_fault"],
+                   "faults": [e for e in s["events"] if e["kind"] == "fault"],
                    "fallback_solves": s["fallback_solves"],
                    "max_abs_tau_ratio": s["max_abs_tau_ratio"],
                    "level_status_counts": s["level_status_counts"]}
@@ -517,6 +518,7 @@ def memory_run(desc: RobotDescription, backend: str, minutes: float) -> dict[str
     return {"backend": backend, "minutes": minutes, "wall_s": rec.wall_s, "sim_s": rec.sim_s,
             "ticks": len(rec.phase), "phases_visited": sorted(set(rec.phase)),
             "controller_fault": rec.summary.get("controller_fault"),
+            "faults": rec.summary.get("faults"),
             "rss_start_MB": start, "rss_end_MB": end, "rss_max_MB": float(mb.max()),
             "growth_MB": end - start, "growth_MB_per_min": slope, "samples": len(samples),
             "target": "< 400 MB resident, no growth over 10 minutes"}

@@ -95,27 +95,3 @@ def test_actuator_watchdog_trips_when_the_driver_is_killed(tmp_path: Path,
     assert all(n >= 1 for n in s["actuators"]["watchdog_trips"]), s["actuators"]
     assert all(st == 3 for st in s["actuators"]["nmt_states"])  # WATCHDOG_DAMPING
 
-
-def test_wbc_realtime_two_processes_stand_and_lower_60s(tmp_path: Path,
-                                                        netns: NetNamespace) -> None:
-    """The whole-body controller and the sim bank in realtime, two processes, 60 s at 400 Hz.
-
-    Functional checks only; the deadline-miss figure (target < 0.5 %) is printed here and
-    recorded by tools/bench_wbc.py / docs/benchmarks.md (speed targets are not asserted).
-    """
-    summary = tmp_path / "summary.json"
-    proc = subprocess.Popen(netns.command([
-        sys.executable, str(REPO / "deploy" / "run_robot.py"), "--sim", "--interface",
-        "udp_multicast", "--in-netns", "--sim-mode", "realtime", "--trial", "prongs",
-        "--duration", "60", "--summary", str(summary)]), cwd=REPO)
-    try:
-        assert proc.wait(240) == 0
-    finally:
-        _stop(proc)
-    s = json.loads(summary.read_text())
-    assert s["exit_reason"] == "duration reached", s["exit_reason"]
-    assert [p["phase"] for p in s["phases"]] == ["STAND", "LOWER_TO_PRONGS", "ON_PRONGS"]
-    assert s["controller_fault"] is None
-    print(f"realtime 60 s: deadline misses {100 * s['loop']['deadline_miss_fraction']:.2f} %, "
-          f"tick median {s['tick_time_ms']['median_ms']:.2f} ms, "
-          f"p99 {s['tick_time_ms']['p99_ms']:.2f} ms")

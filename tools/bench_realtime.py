@@ -1,0 +1,89 @@
+"""Realtime closed loop across two processes: the robot process and the sim bank over CAN.
+
+``deploy/run_robot --sim --interface udp_multicast --sim-mode realtime`` inside a private
+network namespace (created and deleted by run_robot; needs root): the whole-body controller
+stands, lowers onto the prongs and holds, on a wall-clock schedule, for ``--duration`` s at
+``--rate`` Hz. Prints the deadline misses (target < 0.5 % at 400 Hz over 60 s), tick times
+per stage, CAN accounting and what the phase logic and the supervisor did. ``--json``: one
+JSON object on the last line.
+
+This is a benchmark, not a test: deadline misses depend on the machine and on what else runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """Command-line arguments."""
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--duration", type=float, default=60.0, help="[s]")
+    p.add_argument("--rate", type=float, default=400.0, help="[Hz]")
+    p.add_argument("--suf-rate", type=float, default=20.0, help="SUF worker [Hz], 0: off")
+    p.add_argument("--trial", default="prongs", choices=("stand", "prongs", "full"))
+    p.add_argument("--fifo", action="store_true", help="run both processes under SCHED_FIFO 50")
+    p.add_argument("--json", action="store_true")
+    return p.parse_args(argv)
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    """Run the two-process realtime trial; return its figures."""
+    with tempfile.TemporaryDirectory(prefix="prong-bench-rt-") as tmp:
+        summary = Path(tmp) / "summary.json"
+        cmd = [sys.executable, str(REPO / "deploy" / "run_robot.py"), "--sim", "--interface",
+               "udp_multicast", "--sim-mode", "realtime", "--trial", args.trial,
+               "--rate", str(args.rate), "--duration", str(args.duration),
+               "--suf-rate", str(args.suf_rate), "--summary", str(summary)]
+        if args.fifo:
+            cmd = ["chrt", "-f", "50", *cmd]
+        proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True,
+                              timeout=args.duration * 4 + 120)
+        if not summary.exists():
+            raise RuntimeError(f"run_robot wrote no summary (exit {proc.returncode}): "
+                               f"{proc.stderr[-2000:]}")
+        s = json.loads(summary.read_text())
+    loop = s.get("loop", {})
+    return {
+        "exit_code": proc.returncode, "exit_reason": s.get("exit_reason"),
+        "duration_s": args.duration, "rate_hz": args.rate, "suf_rate_hz": args.suf_rate,
+        "fifo": args.fifo,
+        "phases": [p["phase"] for p in s.get("phases", [])],
+        "ticks": loop.get("ticks"), "overruns": loop.get("overruns"),
+        "skipped": loop.get("skipped"),
+        "deadline_miss_percent": 100.0 * float(loop.get("deadline_miss_fraction", 0.0)),
+        "min_slack_ms": loop.get("min_slack_ms"),
+        "stage_time_ms": s.get("stage_time_ms"),
+        "can": {k: s.get("can", {}).get(k) for k in ("lost", "late", "duplicated", "malformed")},
+        "sim_late_periods": s.get("sim", {}).get("counters", {}).get("late_periods"),
+        "sim_skipped_periods": s.get("sim", {}).get("counters", {}).get("skipped_periods"),
+        "controller_fault": s.get("controller_fault"),
+        "safety_latched": s.get("safety_latched"),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run and print."""
+    args = parse_args(argv)
+    out = run(args)
+    if not args.json:
+        print(f"realtime {args.duration:.0f} s at {args.rate:.0f} Hz: deadline misses "
+              f"{out['deadline_miss_percent']:.2f} % ({out['overruns']} of {out['ticks']}), "
+              f"skipped {out['skipped']}, exit: {out['exit_reason']}")
+        for stage, v in (out["stage_time_ms"] or {}).items():
+            print(f"  {stage:10s} median {v['median_ms']:.3f} ms  p99 {v['p99_ms']:.3f} ms  "
+                  f"max {v['max_ms']:.1f} ms")
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

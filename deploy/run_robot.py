@@ -343,11 +343,10 @@ def run(args: argparse.Namespace) -> int:
         driver = ActuatorDriver(desc, buses, frame_logger=logger)
         try:
             if args.controller == "wbc" and args.suf_rate > 0:
-                from safety.suf_worker import SufWorker
-                from suf.monitor import SufMonitor
-                from wbc.model import build_model
+                from safety.suf_worker import SufProcessWorker
 
-                suf_worker = SufWorker(SufMonitor(build_model(desc)), rate_hz=args.suf_rate)
+                # its own process: the SUF never holds the control loop's interpreter lock
+                suf_worker = SufProcessWorker(str(args.robot), rate_hz=args.suf_rate)
             trial = build_trial(desc, args, on_finish=stop.set, suf_worker=suf_worker)
         except Exception as exc:  # a controller that cannot be built is a config problem
             log.exception("cannot build the controller")

@@ -147,3 +147,109 @@ class SufWorker:
                 self._stop.wait(delay)
             else:
                 next_t = time.monotonic()
+
+
+def _suf_process_main(robot: str, requests: Any, results: Any) -> None:
+    """Entry point of the SUF process: build the monitor, answer requests until ``None``."""
+    from hal.description import load_description
+    from suf.monitor import SufMonitor
+    from wbc.model import build_model
+
+    worker = SufWorker(SufMonitor(build_model(load_description(robot))))
+    while True:
+        item = requests.get()
+        if item is None:
+            return
+        q, contacts, t_s = item
+        s = worker.compute_now(q, contacts, t_s)
+        results.put((s.suf_N, s.direction.tolist(), s.status, s.t_s, s.contacts, s.compute_ms))
+
+
+class SufProcessWorker:
+    """The SUF worker in its own process (same API as :class:`SufWorker`).
+
+    The computation never holds the control process's interpreter lock: the loop only
+    enqueues the state (a one-slot queue: a request that finds it full is superseded) and
+    picks finished results up without waiting.
+
+    Args:
+        robot: Robot description name or TOML path (the child builds its own model).
+        rate_hz: Upper bound of the submission rate [Hz].
+    """
+
+    def __init__(self, robot: str, rate_hz: float = 50.0) -> None:
+        import multiprocessing as mp
+
+        self.robot = robot
+        self.period_s = 1.0 / rate_hz
+        self.stats = SufWorkerStats()
+        self._ctx = mp.get_context("spawn")
+        self._req: Any = self._ctx.Queue(maxsize=1)
+        self._res: Any = self._ctx.Queue()
+        self._proc: Any = None
+        self._latest: SufSample | None = None
+        self._last_submit = -math.inf
+
+    def start(self) -> None:
+        """Start the SUF process (idempotent)."""
+        if self._proc is None:
+            self._proc = self._ctx.Process(target=_suf_process_main, name="suf-worker",
+                                           args=(self.robot, self._req, self._res),
+                                           daemon=True)
+            self._proc.start()
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """Stop the SUF process (idempotent, never raises)."""
+        if self._proc is None:
+            return
+        import queue
+
+        try:
+            while True:
+                self._req.get_nowait()
+        except queue.Empty:
+            pass
+        try:
+            self._req.put(None, timeout=1.0)
+        except queue.Full:
+            pass
+        self._proc.join(timeout_s)
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(2.0)
+        self._proc = None
+        self._collect()
+
+    def submit(self, q: npt.ArrayLike, contacts: Sequence[str], t_s: float) -> None:
+        """Offer the latest state; never blocks (dropped if the process is still busy)."""
+        import queue
+
+        if t_s - self._last_submit < self.period_s:
+            return
+        self._last_submit = t_s
+        try:
+            self._req.put_nowait((np.array(q, dtype=float), tuple(contacts), float(t_s)))
+            self.stats.submitted += 1
+        except queue.Full:
+            self.stats.superseded += 1
+
+    def _collect(self) -> None:
+        import queue
+
+        while True:
+            try:
+                suf_n, direction, status, t_s, contacts, ms = self._res.get_nowait()
+            except (queue.Empty, OSError, EOFError):
+                return
+            self._latest = SufSample(float(suf_n), np.asarray(direction, dtype=float),
+                                     str(status), float(t_s), tuple(contacts), float(ms))
+            self.stats.computed += 1
+            if str(status).startswith("error"):
+                self.stats.errors += 1
+            self.stats.compute_ms.append(float(ms))
+            del self.stats.compute_ms[:-1000]
+
+    def latest(self) -> SufSample | None:
+        """The last finished computation (picked up without waiting), or None."""
+        self._collect()
+        return self._latest

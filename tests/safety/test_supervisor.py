@@ -122,3 +122,30 @@ def test_suf_worker_with_the_real_monitor(anymal) -> None:
         worker.stop()
     bad = worker.compute_now(np.full(rm.nq, np.nan), list(rm.foot_contact_frame_ids), 2.0)
     assert np.isnan(bad.suf_N) and bad.status.startswith("error")
+
+
+def test_suf_process_worker_answers_without_blocking(anymal) -> None:
+    import time
+
+    from safety.suf_worker import SufProcessWorker
+    from wbc.model import build_model
+
+    rm = build_model(anymal)
+    worker = SufProcessWorker("anymal_b", rate_hz=100.0)
+    worker.start()
+    try:
+        q = rm.q_on_prongs()
+        deadline = time.monotonic() + 60
+        t = 0.0
+        while time.monotonic() < deadline:
+            t += 0.02
+            worker.submit(q, rm.contact_names, t)   # returns at once
+            s = worker.latest()
+            if s is not None:
+                break
+            time.sleep(0.02)
+        assert s is not None and s.status == "optimal"
+        assert abs(s.suf_N - 132.6) < 5.0  # the torso-push SUF on the prongs (docs/suf.md)
+    finally:
+        worker.stop()
+    assert worker.stats.computed >= 1

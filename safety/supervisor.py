@@ -183,11 +183,11 @@ class Supervisor:
                         f"SUF {suf.suf_N:.1f} N < {cfg.suf_lower_N:.0f} N while standing: "
                         "lowering onto the prongs"))
                 elif suf.suf_N < cfg.suf_warn_N:
-                    e = self._warn_once(t_s, f"suf_warn_{phase}", "suf",
-                                        f"SUF {suf.suf_N:.1f} N below {cfg.suf_warn_N:.0f} N "
-                                        f"in {phase}")
-                    if e:
-                        v.events.append(e)
+                    warn = self._warn_once(t_s, f"suf_warn_{phase}", "suf",
+                                           f"SUF {suf.suf_N:.1f} N below "
+                                           f"{cfg.suf_warn_N:.0f} N in {phase}")
+                    if warn:
+                        v.events.append(warn)
                 else:
                     self._warned.discard(f"suf_warn_{phase}")
         if v.request is not None:

@@ -329,12 +329,13 @@ class PhaseManager:
                 self.roll_plan = None
                 self._run_pending("after_lean", t)
         # prong touchdown during lowering
-        if self.phase is Phase.LOWER_TO_PRONGS and all(p not in self.contacts
-                                                      for p in self.prongs):
-            clear = [self._frame_pos(q, p)[2] - self.rm.contact_radius_m(p) for p in self.prongs]
+        if self.phase is Phase.LOWER_TO_PRONGS and all(pr not in self.contacts
+                                                      for pr in self.prongs):
+            clear = [self._frame_pos(q, pr)[2] - self.rm.contact_radius_m(pr)
+                     for pr in self.prongs]
             if max(clear) < cfg.touch_tolerance_m:
-                for p in self.prongs:
-                    self._make(p, t)
+                for pr in self.prongs:
+                    self._make(pr, t)
                 self.base_plan = None
                 self._event(t, "contact", "both prongs touched down "
                             f"(clearance {[round(c * 1e3, 1) for c in clear]} mm)")

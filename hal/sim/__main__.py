@@ -78,7 +78,7 @@ def _box(tbl: dict[str, Any], where: str) -> BoxSpec:
     bad = sorted(set(tbl) - allowed)
     if bad:
         raise ValueError(f"{where}.{bad[0]}: unknown key (allowed: {sorted(allowed)})")
-    return BoxSpec(tuple(tbl["size_m"]), tuple(tbl["position_m"]),  # type: ignore[arg-type]
+    return BoxSpec(tuple(tbl["size_m"]), tuple(tbl["position_m"]),
                    float(tbl.get("mass_kg", 1.0)))
 
 

@@ -333,6 +333,16 @@ class DaqpBackend:
             "eps_prox": float(eps_prox),
         }
         self._models: dict[tuple[int, int, int], object] = {}
+        self.cold_retries = 0
+        """Solves retried from an empty working set after a warm-started solve failed."""
+
+    def _cold_model(self, key: tuple[int, int, int], H: FloatArray, g: FloatArray,
+                    C: FloatArray, lo: FloatArray, up: FloatArray) -> object:
+        model = self._daqp.Model()
+        model.setup(H, g, C, up, lo)  # type: ignore[attr-defined]
+        model.settings = self.settings  # type: ignore[attr-defined]
+        self._models[key] = model
+        return model
 
     def solve(
         self,
@@ -351,21 +361,24 @@ class DaqpBackend:
         up = np.minimum(ub, inf)
         Cc = np.ascontiguousarray(C)
         model = self._models.get(key)
-        if model is None:
-            model = self._daqp.Model()
-            model.setup(H, g, Cc, up, lo)  # type: ignore[attr-defined]
-            model.settings = self.settings  # type: ignore[attr-defined]
-            self._models[key] = model
-        else:
+        warm = False
+        if model is not None:
             flag = model.update(H=H, f=g, A=Cc, bupper=up, blower=lo)  # type: ignore[attr-defined]
-            if flag < 0:
-                model = self._daqp.Model()
-                model.setup(H, g, Cc, up, lo)  # type: ignore[attr-defined]
-                model.settings = self.settings  # type: ignore[attr-defined]
-                self._models[key] = model
+            warm = flag >= 0
+        if not warm:
+            model = self._cold_model(key, H, g, Cc, lo, up)
         z, _fval, exitflag, info = model.solve()  # type: ignore[attr-defined]
         z = np.array(z)
         ok = exitflag in (1, 2) and math.isfinite(float(z.sum()))
+        if not ok and warm:
+            # The working set kept from the previous tick can make DAQP cycle (exit flag -2,
+            # seen once in 10 minutes of the prong trial, where a cold start solved the same QP
+            # in 8 iterations): retry once from an empty working set.
+            self.cold_retries += 1
+            model = self._cold_model(key, H, g, Cc, lo, up)
+            z, _fval, exitflag, info = model.solve()  # type: ignore[attr-defined]
+            z = np.array(z)
+            ok = exitflag in (1, 2) and math.isfinite(float(z.sum()))
         if not ok:
             self._models.pop(key, None)  # drop a possibly bad working set
         lam = info.get("lam")

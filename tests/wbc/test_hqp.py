@@ -232,3 +232,22 @@ def test_ls_nullspace_against_svd(seed):
     np.testing.assert_allclose(N.T @ N, np.eye(n - rank), atol=1e-12)
     z_ref = np.linalg.lstsq(M, r, rcond=1e-9)[0]
     np.testing.assert_allclose(z, z_ref, atol=1e-9)
+
+
+def test_daqp_retries_a_failed_warm_start_from_an_empty_working_set():
+    """A working set kept from the previous solve can be a bad start (DAQP cycled once in the
+    trial); the backend then solves the same QP again cold."""
+    n = 10
+    H = np.eye(n)
+    C = np.eye(n)
+    lb, ub = -np.ones(n), np.ones(n)
+    bk = DaqpBackend()
+    r1 = bk.solve((1, n, n), H, -10.0 * np.ones(n), C, lb, ub, None)
+    assert r1.ok and np.allclose(r1.z, 1.0)  # every upper bound active
+    # the kept workspace may now take at most 2 iterations: leaving 10 active rows needs more
+    for model in bk._models.values():
+        model.settings = {**bk.settings, "iter_limit": 2}
+    r2 = bk.solve((1, n, n), H, np.zeros(n), C, lb, ub, None)
+    assert r2.ok, r2.status
+    assert bk.cold_retries == 1
+    np.testing.assert_allclose(r2.z, 0.0, atol=1e-9)

@@ -6,6 +6,11 @@ Phases (ANYmal B from its description): ``stand`` (4 feet), ``prongs`` (4 feet +
 optimum violates the cap, so the QP backend runs every tick). Each tick perturbs the
 velocity slightly (a deterministic sine) so the problems change as in a loop. Figures are wall
 times [µs] on the calling thread; run it on a quiet machine, never in tests with asserts.
+
+It times the Task-object path (task builders + :meth:`LevelBuilder.build`). The controller's own
+tick (:meth:`wbc.controller.WholeBodyController.compute`) uses the faster
+:meth:`LevelBuilder.build_rows`, which builds the same levels; ``tools/bench_wbc.py`` measures
+that tick per trial phase, closed loop and replayed.
 """
 
 from __future__ import annotations

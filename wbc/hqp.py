@@ -306,6 +306,7 @@ class DaqpBackend:
             is the place for wall time, the iteration cap bounds the solve.
         primal_tol: Primal feasibility tolerance.
         eps_prox: Proximal-point regularisation (exact for semi-definite Hessians).
+        retry_primal_tol: Primal tolerance of the one cold retry after a failed solve.
     """
 
     name = "daqp"
@@ -319,6 +320,7 @@ class DaqpBackend:
         time_limit_s: float = 0.0,
         primal_tol: float = 1e-9,
         eps_prox: float = 1e-6,
+        retry_primal_tol: float = 1e-7,
     ) -> None:
         import daqp
 
@@ -333,8 +335,10 @@ class DaqpBackend:
             "eps_prox": float(eps_prox),
         }
         self._models: dict[tuple[int, int, int], object] = {}
-        self.cold_retries = 0
-        """Solves retried from an empty working set after a warm-started solve failed."""
+        self._retry_settings = {**self.settings,
+                                "primal_tol": max(float(primal_tol), float(retry_primal_tol))}
+        self.retries = 0
+        """Failed solves retried cold with ``retry_primal_tol``."""
 
     def _cold_model(self, key: tuple[int, int, int], H: FloatArray, g: FloatArray,
                     C: FloatArray, lo: FloatArray, up: FloatArray) -> object:
@@ -370,15 +374,21 @@ class DaqpBackend:
         z, _fval, exitflag, info = model.solve()  # type: ignore[attr-defined]
         z = np.array(z)
         ok = exitflag in (1, 2) and math.isfinite(float(z.sum()))
-        if not ok and warm:
-            # The working set kept from the previous tick can make DAQP cycle (exit flag -2,
-            # seen once in 10 minutes of the prong trial, where a cold start solved the same QP
-            # in 8 iterations): retry once from an empty working set.
-            self.cold_retries += 1
-            model = self._cold_model(key, H, g, Cc, lo, up)
+        if not ok:
+            # DAQP cycled (exit flag -2) twice in 10 minutes of the repeated prong trial: once
+            # from the working set kept from the previous tick (a cold start solved that QP in
+            # 8 iterations), once from a cold start on a degenerate QP with rows active at the
+            # 1e-8 margin (solved in 20 iterations with primal_tol 1e-7, violation 2e-14).
+            # Retry once cold with the looser primal tolerance; the HQP still verifies the final
+            # x against feas_tol. The retry's workspace is not kept.
+            self.retries += 1
+            model = self._daqp.Model()
+            model.setup(H, g, Cc, up, lo)  # type: ignore[attr-defined]
+            model.settings = self._retry_settings  # type: ignore[attr-defined]
             z, _fval, exitflag, info = model.solve()  # type: ignore[attr-defined]
             z = np.array(z)
             ok = exitflag in (1, 2) and math.isfinite(float(z.sum()))
+            self._models.pop(key, None)
         if not ok:
             self._models.pop(key, None)  # drop a possibly bad working set
         lam = info.get("lam")

@@ -234,9 +234,9 @@ def test_ls_nullspace_against_svd(seed):
     np.testing.assert_allclose(z, z_ref, atol=1e-9)
 
 
-def test_daqp_retries_a_failed_warm_start_from_an_empty_working_set():
-    """A working set kept from the previous solve can be a bad start (DAQP cycled once in the
-    trial); the backend then solves the same QP again cold."""
+def test_daqp_retries_a_failed_solve_cold():
+    """A working set kept from the previous solve can be a bad start (DAQP cycled in the
+    trial); the backend then solves the same QP again from an empty working set."""
     n = 10
     H = np.eye(n)
     C = np.eye(n)
@@ -249,5 +249,5 @@ def test_daqp_retries_a_failed_warm_start_from_an_empty_working_set():
         model.settings = {**bk.settings, "iter_limit": 2}
     r2 = bk.solve((1, n, n), H, np.zeros(n), C, lb, ub, None)
     assert r2.ok, r2.status
-    assert bk.cold_retries == 1
+    assert bk.retries == 1
     np.testing.assert_allclose(r2.z, 0.0, atol=1e-9)

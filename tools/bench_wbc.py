@@ -105,7 +105,7 @@ def stats_ms(samples_s: Sequence[float] | np.ndarray) -> dict[str, float | int |
             "p99_ms": float(np.percentile(a, 99)), "max_ms": float(a.max())}
 
 
-def by_phase(phases: Sequence[str], columns: dict[str, Sequence[float]]
+def by_phase(phases: Sequence[str], columns: dict[str, Sequence[float] | np.ndarray]
              ) -> dict[str, dict[str, Any]]:
     """Group per-tick durations [s] by phase: ``{phase: {column: stats_ms, "ticks": n}}``."""
     ph = np.asarray(phases)
@@ -251,14 +251,14 @@ def run_closed_loop(desc: RobotDescription, backend: str, seconds: float, *,
         drv = ActuatorDriver(desc, buses, silence_timeout_s=1.0)
         bus = _TimedBus(drv)
 
-        def handler(tick: int, t: float, st: JointState, imu: ImuSample,
+        def handler(tick: int, t_s: float, state: JointState, imu: ImuSample,
                     timer: StageTimer) -> JointCommand:
             tap = _TimerTap(timer)
             if record:
-                rec.readings.append((tick, t, st.copy(), imu.copy()))
+                rec.readings.append((tick, t_s, state.copy(), imu.copy()))
             rec_ctrl.out = None
             t0 = _perf()
-            cmd = trial(tick, t, st, imu, tap)  # type: ignore[arg-type]
+            cmd = trial(tick, t_s, state, imu, tap)  # type: ignore[arg-type]
             dt = _perf() - t0
             out = rec_ctrl.out
             if out is not None and trial.fault is None:
@@ -373,7 +373,12 @@ def replay_tick(desc: RobotDescription, rec: Record, backend: str) -> dict[str, 
         _, _, st0, imu0 = rec.readings[0]
         trial.warmup(st0, imu0)
     phase: list[str] = []
-    est, ctl, tick, mdl, bld, slv = [], [], [], [], [], []
+    est: list[float] = []
+    ctl: list[float] = []
+    tick: list[float] = []
+    mdl: list[float] = []
+    bld: list[float] = []
+    slv: list[float] = []
     for k, t, st, imu in rec.readings:
         tm = _NullTimer()
         rec_ctrl.out = None

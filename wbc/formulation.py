@@ -377,7 +377,8 @@ class LevelBuilder:
         reg = self.regularisation
         tw = reg.torque_weight
         torque_task = Task.equality(
-            "torque_min", T, -t0, np.full(na, float(tw)) if np.isscalar(tw) else np.asarray(tw)
+            "torque_min", T, -t0,
+            np.full(na, tw, dtype=float) if np.isscalar(tw) else np.asarray(tw),
         )
         force_ref = (
             even_normal_force_reference(contacts, self.weight_N)
@@ -434,10 +435,10 @@ class LevelBuilder:
             names.append(tuple(t.name for t in lv))
             starts.append(r0)
         tw = reg.torque_weight
-        weights.append(np.full(na, float(tw)) if np.isscalar(tw)
+        weights.append(np.full(na, tw, dtype=float) if np.isscalar(tw)
                        else np.asarray(tw, float).reshape(na))
         fw = reg.force_weight
-        weights.append(np.full(3 * k, float(fw)) if np.isscalar(fw)
+        weights.append(np.full(3 * k, fw, dtype=float) if np.isscalar(fw)
                        else np.asarray(fw, float).reshape(3 * k))
         names.append(("torque_min", "force_reg"))
         eq_rows.append(((0, na), (na, na + 3 * k)))

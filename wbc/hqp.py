@@ -266,13 +266,13 @@ class ProxsuiteBackend:
         n, p = H.shape[0], C.shape[0]
         if qp is None:
             qp = self._proxqp.dense.QP(n, 0, p)
-            s = qp.settings  # type: ignore[attr-defined]
+            s = qp.settings
             s.eps_abs = self.eps_abs
             s.eps_rel = 0.0
             s.max_iter = self.max_iter
             s.verbose = False
             s.initial_guess = self._proxqp.InitialGuess.WARM_START
-            qp.init(H, g, None, None, C, lb, ub, compute_preconditioner=True)  # type: ignore[attr-defined]
+            qp.init(H, g, None, None, C, lb, ub, compute_preconditioner=True)
             self._qps[key] = qp
         else:
             qp.update(H, g, None, None, C, lb, ub,  # type: ignore[attr-defined]
@@ -343,8 +343,8 @@ class DaqpBackend:
     def _cold_model(self, key: tuple[int, int, int], H: FloatArray, g: FloatArray,
                     C: FloatArray, lo: FloatArray, up: FloatArray) -> object:
         model = self._daqp.Model()
-        model.setup(H, g, C, up, lo)  # type: ignore[attr-defined]
-        model.settings = self.settings  # type: ignore[attr-defined]
+        model.setup(H, g, C, up, lo)
+        model.settings = self.settings
         self._models[key] = model
         return model
 
@@ -383,9 +383,9 @@ class DaqpBackend:
             # x against feas_tol. The retry's workspace is not kept.
             self.retries += 1
             model = self._daqp.Model()
-            model.setup(H, g, Cc, up, lo)  # type: ignore[attr-defined]
-            model.settings = self._retry_settings  # type: ignore[attr-defined]
-            z, _fval, exitflag, info = model.solve()  # type: ignore[attr-defined]
+            model.setup(H, g, Cc, up, lo)
+            model.settings = self._retry_settings
+            z, _fval, exitflag, info = model.solve()
             z = np.array(z)
             ok = exitflag in (1, 2) and math.isfinite(float(z.sum()))
             self._models.pop(key, None)

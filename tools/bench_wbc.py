@@ -141,6 +141,8 @@ class Record:
         default_factory=list)
     readings: list[tuple[int, float, JointState, ImuSample]] = field(default_factory=list)
     summary: dict[str, Any] = field(default_factory=dict)
+    ticks: int = 0
+    """Ticks with a controller output (counted also when nothing per tick is kept)."""
     wall_s: float = 0.0
     sim_s: float = 0.0
 
@@ -238,7 +240,8 @@ def run_closed_loop(desc: RobotDescription, backend: str, seconds: float, *,
         backend: HQP backend.
         seconds: Controller time bound [s] (the default trial finishes at about 41 s).
         script: Trial script (None: the default trial).
-        record: Keep the per-tick inputs for the replays (memory grows with the run).
+        record: Keep the per-tick figures and inputs (memory grows with the run); False keeps
+            only counts (the memory run: its RSS must show the robot's, not the bench's).
         wall_limit_s: Stop after this wall time [s] (None: no limit).
         on_tick: Called as ``on_tick(tick)`` after each tick (memory sampling).
     """
@@ -262,6 +265,9 @@ def run_closed_loop(desc: RobotDescription, backend: str, seconds: float, *,
             dt = _perf() - t0
             out = rec_ctrl.out
             if out is not None and trial.fault is None:
+                rec.ticks += 1
+                if not record:
+                    return cmd  # the memory run keeps nothing per tick
                 rec.phase.append(rec_ctrl.inputs_phase)
                 rec.estimate_s.append(tap.current.get("estimate", 0.0))
                 rec.control_s.append(tap.current.get("control", 0.0))
@@ -521,7 +527,7 @@ def memory_run(desc: RobotDescription, backend: str, minutes: float) -> dict[str
     slope = (float(np.polyfit(ts[keep] / 60.0, mb[keep], 1)[0])
              if int(keep.sum()) >= 3 else None)
     return {"backend": backend, "minutes": minutes, "wall_s": rec.wall_s, "sim_s": rec.sim_s,
-            "ticks": len(rec.phase), "phases_visited": sorted(set(rec.phase)),
+            "ticks": rec.ticks, "phases_visited": sorted(set(rec.summary.get("phases", []))),
             "controller_fault": rec.summary.get("controller_fault"),
             "faults": rec.summary.get("faults"),
             "rss_start_MB": start, "rss_end_MB": end, "rss_max_MB": float(mb.max()),

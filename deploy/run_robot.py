@@ -329,6 +329,13 @@ def run(args: argparse.Namespace) -> int:
                 sim_thread = SimThread(desc, args, open_buses(desc, cfg))
             elif args.sim:
                 sim_proc = SimProcess(args, workdir)
+                if args.realtime_setup:  # the sim stands in for the actuators: real time too
+                    try:
+                        os.sched_setscheduler(sim_proc.proc.pid, os.SCHED_FIFO,
+                                              os.sched_param(70))
+                        summary["sim_realtime"] = "SCHED_FIFO 70"
+                    except OSError as exc:
+                        summary["sim_realtime"] = f"not permitted: {exc}"
                 sim_proc.wait_ready()
             buses = open_buses(desc, cfg)
         except BusError as exc:

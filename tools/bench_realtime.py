@@ -30,7 +30,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--rate", type=float, default=400.0, help="[Hz]")
     p.add_argument("--suf-rate", type=float, default=20.0, help="SUF worker [Hz], 0: off")
     p.add_argument("--trial", default="prongs", choices=("stand", "prongs", "full"))
-    p.add_argument("--fifo", action="store_true", help="run both processes under SCHED_FIFO 50")
+    p.add_argument("--fifo", action="store_true",
+                   help="--realtime-setup: SCHED_FIFO and mlockall for the robot process, "
+                   "SCHED_FIFO for the sim bank")
     p.add_argument("--json", action="store_true")
     return p.parse_args(argv)
 
@@ -44,7 +46,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                "--rate", str(args.rate), "--duration", str(args.duration),
                "--suf-rate", str(args.suf_rate), "--summary", str(summary)]
         if args.fifo:
-            cmd = ["chrt", "-f", "50", *cmd]
+            cmd.append("--realtime-setup")
         proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True,
                               timeout=args.duration * 4 + 120)
         if not summary.exists():

@@ -36,7 +36,6 @@ upper bounds.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import datetime
 import gc
 import json
@@ -47,8 +46,7 @@ import platform
 import sys
 import threading
 import time
-import uuid
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -62,8 +60,7 @@ import psutil  # noqa: E402
 
 from hal.description import RobotDescription, load_description  # noqa: E402
 from hal.driver import ActuatorDriver  # noqa: E402
-from hal.sim.bank import BankConfig, SimBank  # noqa: E402
-from hal.transport import TransportConfig, close_buses, open_buses  # noqa: E402
+from hal.sim.inprocess import sim_bank_thread  # noqa: E402
 from hal.types import ImuSample, JointCommand, JointState  # noqa: E402
 from wbc.controller import PhaseTargets, WbcOutput, WholeBodyController  # noqa: E402
 from wbc.loop import ControlLoop, StageTimer  # noqa: E402
@@ -199,36 +196,6 @@ class _TimedBus:
         self.send_s = _perf() - t0
 
 
-@contextlib.contextmanager
-def sim_bank_thread(desc: RobotDescription) -> Iterator[tuple[SimBank, dict[str, Any]]]:
-    """A lockstep SimBank in a thread on fresh in-process virtual buses; yields (bank, buses)."""
-    cfg = TransportConfig("virtual", channel_prefix=f"b{uuid.uuid4().hex[:8]}-")
-    bank_buses = open_buses(desc, cfg)
-    driver_buses = open_buses(desc, cfg)
-    bank = SimBank(desc, bank_buses, BankConfig())
-    errors: list[BaseException] = []
-
-    def run() -> None:
-        try:
-            bank.run()
-        except BaseException as exc:  # re-raised below
-            errors.append(exc)
-
-    th = threading.Thread(target=run, name="sim-bank", daemon=True)
-    th.start()
-    try:
-        yield bank, driver_buses
-    finally:
-        bank.stop_event.set()
-        th.join(timeout=10.0)
-        close_buses(driver_buses)
-        close_buses(bank_buses)
-        if errors:
-            raise errors[0]
-        if th.is_alive():
-            raise RuntimeError("sim bank thread did not stop within 10 s")
-
-
 def run_closed_loop(desc: RobotDescription, backend: str, seconds: float, *,
                     script: tuple[ScriptStep, ...] | None = None, record: bool = True,
                     wall_limit_s: float | None = None,
@@ -250,7 +217,8 @@ def run_closed_loop(desc: RobotDescription, backend: str, seconds: float, *,
     trial.controller = rec_ctrl  # type: ignore[assignment]
     rec = Record(backend)
     stop = threading.Event()
-    with sim_bank_thread(desc) as (_bank, buses):
+    with sim_bank_thread(desc) as sim:
+        buses = sim.driver_buses
         drv = ActuatorDriver(desc, buses, silence_timeout_s=1.0)
         bus = _TimedBus(drv)
 

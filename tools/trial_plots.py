@@ -33,9 +33,7 @@ import platform
 import sys
 import threading
 import time
-import uuid
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -53,8 +51,8 @@ import numpy.typing as npt  # noqa: E402
 
 from hal.description import RobotDescription, load_description  # noqa: E402
 from hal.driver import ActuatorDriver  # noqa: E402
-from hal.sim.bank import BankConfig, PushProfile, SimBank  # noqa: E402
-from hal.transport import TransportConfig, close_buses, open_buses  # noqa: E402
+from hal.sim.bank import BankConfig, PushProfile  # noqa: E402
+from hal.sim.inprocess import sim_bank_thread  # noqa: E402
 from hal.types import ImuSample, JointCommand, JointState  # noqa: E402
 from wbc.loop import ControlLoop, StageTimer  # noqa: E402
 from wbc.phases import Phase  # noqa: E402
@@ -154,37 +152,6 @@ class TrialRecord:
                 "foot_force_x_N": np.asarray(self.foot_force_x_N)}
 
 
-@contextmanager
-def sim_bank_thread(desc: RobotDescription, config: BankConfig
-                    ) -> Iterator[tuple[SimBank, dict[str, Any]]]:
-    """A SimBank in a thread on fresh in-process virtual buses; yields (bank, driver buses)."""
-    tcfg = TransportConfig("virtual", channel_prefix=f"p{uuid.uuid4().hex[:8]}-")
-    bank_buses = open_buses(desc, tcfg)
-    driver_buses = open_buses(desc, tcfg)
-    bank = SimBank(desc, bank_buses, config)
-    errors: list[BaseException] = []
-
-    def run() -> None:
-        try:
-            bank.run()
-        except BaseException as exc:  # re-raised below
-            errors.append(exc)
-
-    th = threading.Thread(target=run, name="sim-bank", daemon=True)
-    th.start()
-    try:
-        yield bank, driver_buses
-    finally:
-        bank.stop_event.set()
-        th.join(timeout=10.0)
-        close_buses(driver_buses)
-        close_buses(bank_buses)
-        if errors:
-            raise errors[0]
-        if th.is_alive():
-            raise RuntimeError("sim bank thread did not stop within 10 s")
-
-
 def run_closed_loop(desc: RobotDescription, spec: RunSpec) -> TrialRecord:
     """Run ``spec`` closed over CAN with the sim bank in lockstep; record every tick."""
     trial = WbcTrial(desc, RATE_HZ, script=spec.script)
@@ -193,7 +160,8 @@ def run_closed_loop(desc: RobotDescription, spec: RunSpec) -> TrialRecord:
     r_foot = desc.foot_radius_m
     prong_r = {p.name: p.tip_radius_m for p in desc.prongs}
     stop = threading.Event()
-    with sim_bank_thread(desc, BankConfig(push=spec.push)) as (bank, buses):
+    with sim_bank_thread(desc, BankConfig(push=spec.push)) as sim:
+        bank, buses = sim.bank, sim.driver_buses
         feet = bank.index.foot_contact_site_ids
         prongs = bank.index.prong_site_ids
         rec.foot_clearance_m = {f: [] for f in feet}

@@ -73,3 +73,36 @@ def test_kinova_variant_stands_over_virtual_can(anymal_kinova) -> None:
     assert np.all(np.abs(state.q[arm] - q_ref[7:][arm]) < 0.05)
     h = np.array(heights[int(RATE_HZ):])
     assert h.max() - h.min() < 0.005
+
+
+def test_stand_over_socketcan_vcan_where_the_kernel_has_it(anymal) -> None:
+    """The same stand over SocketCAN vcan0..vcan4 (deploy/setup_can.sh --vcan)."""
+    from hal.sim.bank import SimBank
+    from hal.sim.inprocess import bank_thread
+    from hal.transport import TransportConfig, check_socketcan, close_buses, open_buses
+
+    problems = check_socketcan(anymal, prefix="v")
+    if problems:
+        pytest.skip("needs SocketCAN vcan0..vcan4: " + "; ".join(problems))
+    cfg = TransportConfig("socketcan", channel_prefix="v")
+    rm = build_model(anymal)
+    q_ref = rm.stand_at_height(rm.standing_height_m())
+    ctrl = JointPdStand(rm, q_ref, list(rm.foot_contact_frame_ids))
+    bank_buses, drv_buses = open_buses(anymal, cfg), open_buses(anymal, cfg)
+    try:
+        bank = SimBank(anymal, bank_buses, BankConfig(initial_q_joints_rad=tuple(q_ref[7:])))
+        with bank_thread(bank):
+            drv = ActuatorDriver(anymal, drv_buses)
+            drv.receive(timeout_s=1.0)
+            drv.enable(timeout_s=2.0)
+            heights = []
+            for _ in range(int(3.0 * RATE_HZ)):
+                state, _ = drv.receive(timeout_s=1.0)
+                heights.append(bank.q_pin()[2])
+                drv.send(ctrl.command(state))
+    finally:
+        close_buses(drv_buses)
+        close_buses(bank_buses)
+    h = np.array(heights[int(RATE_HZ):])
+    assert h.max() - h.min() < 0.005
+    assert drv.counters.lost.sum() == 0

@@ -5,7 +5,7 @@
 writing ``OUT.rrd``, publishes ``seconds`` of :class:`~tools.telemetry.snapshot.SyntheticTelemetry`
 at a multiple of real time (``--speed``), stops the link (the viewer finishes the file) and
 prints the link's counters as one JSON line. 4.5 s ends in FREE_FRONT_LEGS, the front feet
-up, the weight on the hind feet and the prongs: a picture like docs/figures/viewer.png (that one is a real run).
+up, the weight on the hind feet and the prongs (docs/figures/viewer.png is a real run).
 """
 
 from __future__ import annotations

@@ -194,7 +194,7 @@ class RayLP:
         self.lp_count += n
         ok &= self._certified_many(cols, X, Y)
         out = X[:, 0].copy()
-        for k in np.flatnonzero(~ok):
+        for k in np.flatnonzero(~ok).tolist():
             r = self._highs(directions[k])
             if r.status != "optimal":
                 return out[:k], False

@@ -67,7 +67,7 @@ def bench_phase(robot: RobotModel, phase: str, backend: str, n_ticks: int) -> di
                 for n, i in zip(names, robot.contact_frame_ids(names), strict=True)]
     lay = VariableLayout(model.nv, len(contacts))
     builder = LevelBuilder(model, robot.tau_max_Nm, robot.desc.friction)
-    solver = HqpSolver(backend)
+    solver = HqpSolver(backend)  # type: ignore[arg-type]
     base = robot.base_frame_id
     R_des = np.eye(3)
     p_des = q[:3].copy()

@@ -154,7 +154,7 @@ class Task:
     ) -> Task:
         """Build an equality-only task ``A x = b`` (scalar weight broadcast to every row)."""
         m, n = A.shape
-        w = np.full(m, float(weight)) if np.isscalar(weight) else np.asarray(weight, float)
+        w = np.full(m, weight, dtype=float) if np.isscalar(weight) else np.asarray(weight, float)
         return cls(name, A, b, w, np.zeros((0, n)), _EMPTY_ROWS, _EMPTY_ROWS, motion)
 
     @classmethod
@@ -277,7 +277,9 @@ def contact_jacobian_and_drift(
 
 
 def _gains(value: FloatArray | float, m: int, name: str) -> FloatArray:
-    g = np.full(m, float(value)) if np.isscalar(value) else np.asarray(value, float).reshape(m)
+    if np.isscalar(value):
+        return np.full(m, value, dtype=float)
+    g = np.asarray(value, float).reshape(m)
     return g
 
 

@@ -301,6 +301,23 @@ def urdf_actuated_joints(urdf_path: Path) -> dict[str, dict[str, float]]:
     return out
 
 
+def fix_urdf_inertias(root: ET.Element) -> None:
+    """Make every non-positive-definite ``<inertia>`` of a parsed URDF diagonal, in place.
+
+    The matrix keeps ixx, iyy, izz and loses its products of inertia (ANYmal's 1e-6 base
+    inertia becomes diag(1e-6)). The one rule for pinocchio (:mod:`wbc.model`) and MuJoCo
+    (:mod:`hal.sim.model`), so both see the same masses and inertias.
+    """
+    for inertia in root.iter("inertia"):
+        g = {k: float(inertia.get(k, "0")) for k in ("ixx", "iyy", "izz", "ixy", "ixz", "iyz")}
+        mat = np.array([[g["ixx"], g["ixy"], g["ixz"]],
+                        [g["ixy"], g["iyy"], g["iyz"]],
+                        [g["ixz"], g["iyz"], g["izz"]]])
+        if not np.linalg.eigvalsh(mat)[0] > 0.0:
+            for key in ("ixy", "ixz", "iyz"):
+                inertia.set(key, "0")
+
+
 def urdf_frame_names(urdf_path: Path) -> set[str]:
     """Names of all links and joints in a URDF (pinocchio creates a frame for each)."""
     root = ET.parse(urdf_path).getroot()

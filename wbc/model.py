@@ -40,7 +40,7 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from hal.description import RobotDescription
+from hal.description import RobotDescription, fix_urdf_inertias
 from hal.errors import DescriptionError
 
 FloatArray = npt.NDArray[np.float64]
@@ -78,19 +78,8 @@ def urdf_xml_with_valid_inertias(urdf_path: Path) -> str:
         root = ET.parse(urdf_path).getroot()
     except (OSError, ET.ParseError) as exc:
         raise DescriptionError(f"cannot read URDF {urdf_path}: {exc}") from exc
-    for inertia in root.iter("inertia"):
-        if not _inertia_is_positive_definite(inertia):
-            for key in ("ixy", "ixz", "iyz"):
-                inertia.set(key, "0")
+    fix_urdf_inertias(root)
     return ET.tostring(root, encoding="unicode")
-
-
-def _inertia_is_positive_definite(inertia: ET.Element) -> bool:
-    g = {k: float(inertia.get(k, "0")) for k in ("ixx", "iyy", "izz", "ixy", "ixz", "iyz")}
-    mat = np.array([[g["ixx"], g["ixy"], g["ixz"]],
-                    [g["ixy"], g["iyy"], g["iyz"]],
-                    [g["ixz"], g["iyz"], g["izz"]]])
-    return bool(np.linalg.eigvalsh(mat)[0] > 0.0)
 
 
 def urdf_foot_spheres(urdf_path: Path, feet: Iterable[str]) -> dict[str, FootSphere]:

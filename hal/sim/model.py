@@ -51,7 +51,7 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
-from hal.description import RobotDescription
+from hal.description import RobotDescription, fix_urdf_inertias
 from hal.errors import DescriptionError
 
 FloatArray = npt.NDArray[np.float64]
@@ -183,10 +183,7 @@ def prepare_urdf(desc: RobotDescription) -> str:
                 link.remove(col)
         for contact in link.findall("contact"):
             link.remove(contact)
-    for inertia in root.iter("inertia"):
-        if not _inertia_is_positive_definite(inertia):
-            for key in ("ixy", "ixz", "iyz"):
-                inertia.set(key, "0")
+    fix_urdf_inertias(root)
     joints = root.findall("joint")
     for j in joints:
         root.remove(j)
@@ -197,14 +194,6 @@ def prepare_urdf(desc: RobotDescription) -> str:
     ET.SubElement(mj, "compiler", discardvisual="false", fusestatic="true",
                   inertiafromgeom="false", balanceinertia="false")
     return ET.tostring(root, encoding="unicode")
-
-
-def _inertia_is_positive_definite(inertia: ET.Element) -> bool:
-    g = {k: float(inertia.get(k, "0")) for k in ("ixx", "iyy", "izz", "ixy", "ixz", "iyz")}
-    mat = np.array([[g["ixx"], g["ixy"], g["ixz"]],
-                    [g["ixy"], g["iyy"], g["iyz"]],
-                    [g["ixz"], g["iyz"], g["izz"]]])
-    return bool(np.linalg.eigvalsh(mat)[0] > 0.0)
 
 
 def _pinocchio_joint_rank(joints: list[ET.Element]) -> dict[str, int]:

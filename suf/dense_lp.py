@@ -16,7 +16,11 @@ Exactness: DAQP stops on its own tolerances, so every answer is checked with an 
 certificate from its primal ``x`` and multipliers ``y`` (``min cᵀx``, ``c = −e_f``): primal
 feasibility, stationarity ``c + Aᵀy = 0``, the multipliers' signs, and a zero duality gap,
 each to :data:`CERT_TOL` relative. A ray that fails (or that DAQP does not solve) is re-solved
-with HiGHS (:class:`suf.lp.SupportLP`); ``fallbacks`` counts them.
+with HiGHS (:class:`suf.lp.SupportLP`); ``fallbacks`` counts them. A support LP
+(:class:`SupportDaqp`) that fails is first re-solved once by DAQP with tight tolerances
+(``primal_tol`` 1e-9, ``dual_tol`` 1e-14) from the failed answer's working set, which passed
+the certificate on every one of the ≈ 0.5 failures per torso-push tick measured, at a
+twentieth of a HiGHS solve; HiGHS stays the last resort.
 """
 
 from __future__ import annotations
@@ -34,6 +38,11 @@ FloatArray = npt.NDArray[np.float64]
 
 #: Relative tolerance of the optimality certificate (scaled by max(1, |row data|)).
 CERT_TOL = 1e-9
+
+#: DAQP tolerances of the one retry of a support LP whose answer failed the certificate
+#: (DAQP's defaults: 1e-6 and 1e-12); measured to pass where the default answer did not.
+_RETRY_PRIMAL_TOL = 1e-9
+_RETRY_DUAL_TOL = 1e-14
 
 _EQ = 5        # DAQP sense: equality
 _ACTIVE = 1    # DAQP sense: inequality in the initial working set
@@ -224,24 +233,57 @@ class RayLP:
         return ok
 
 
+@dataclass
+class SupportBatch:
+    """Support LPs along several directions (:meth:`SupportDaqp.support_many`).
+
+    Attributes:
+        status: "optimal", or "infeasible" if some LP was infeasible (the RFP is empty; the
+            other fields then hold only the LPs before it).
+        values: (k,) ``c_k·F_k`` at each optimum [N].
+        F: (k, 3) optimal forces, world [N] (each a point of the RFP).
+        active: (k, 3 + p) DAQP's active inequality rows (box rows, then friction and torque
+            rows) at each optimum, the warm start for the same direction next time; all False
+            for an answer that came from the HiGHS fallback.
+    """
+
+    status: str
+    values: FloatArray
+    F: FloatArray
+    active: npt.NDArray[np.bool_]
+
+
 class SupportDaqp:
     """Support-function LPs ``h(c) = max c·F`` over the RFP with DAQP, each answer certified.
 
     Same interface as :class:`suf.lp.SupportLP` (``load``, ``support``, ``lp_count``) and
     the same LP: variables ``(F, λ)``, the 6 base equalities, the friction and torque rows and
     the box ``|F_i| ≤ force_bound_N``. The constraint matrix is fixed per configuration, only
-    the cost changes, and each LP starts from the previous LP's active set. Every DAQP answer
-    passes the certificate of :class:`RayLP` (primal feasibility, stationarity, multiplier
-    signs, zero duality gap, relative :data:`CERT_TOL`) or is re-solved with HiGHS.
+    the cost changes, and each LP starts from the previous LP's active set, or from an active
+    set given by the caller (``active``: e.g. the same direction's active set at the previous
+    control tick, see :attr:`last_active`). Every DAQP answer passes the certificate of
+    :class:`RayLP` (primal feasibility, stationarity, multiplier signs, zero duality gap,
+    relative :data:`CERT_TOL`), or is re-solved once by DAQP with tight tolerances from the
+    failed answer's working set (``retries``; the certificate again), or by HiGHS
+    (``fallbacks``): a warm start changes how fast an answer comes, never which answer is
+    accepted.
     """
 
     def __init__(self) -> None:
         self.lp_count = 0
         self.fallbacks = 0
+        self.retries = 0
         self._highs: SupportLP | None = None
         self._highs_loaded = False
         self._shape: tuple[int, int] = (0, 0)
         self._sense = np.zeros(0, dtype=np.int32)
+        #: Active inequality rows (3 + p,) of the last :meth:`support` answer (None: HiGHS).
+        self.last_active: npt.NDArray[np.bool_] | None = None
+
+    @property
+    def n_ineq(self) -> int:
+        """Number of inequality rows of the loaded problem (3 box rows + friction + torque)."""
+        return self._A.shape[0] - 6
 
     def load(self, prob: SufProblem) -> None:
         """Load the constraints of ``prob`` (rows: 6 equalities, 3 box rows, inequalities)."""
@@ -268,23 +310,65 @@ class SupportDaqp:
         self._prob = prob
         self._highs_loaded = False
 
-    def support(self, c: FloatArray) -> LpOutcome:
-        """Solve ``max c·F`` (c need not be unit; the value is then c·F_opt) [N]."""
+    def _check_active(self, active: npt.NDArray[np.bool_]) -> None:
+        if active.shape[-1] != self.n_ineq:
+            raise ValueError(f"active: expected {self.n_ineq} inequality rows, "
+                             f"got {active.shape[-1]}")
+
+    def support(self, c: FloatArray, active: npt.NDArray[np.bool_] | None = None
+                ) -> LpOutcome:
+        """Solve ``max c·F`` (c need not be unit; the value is then c·F_opt) [N].
+
+        Args:
+            c: (3,) cost direction, world.
+            active: optional (3 + p,) initial working set of inequality rows (None: the
+                previous LP's active set).
+        """
         cost = self._c
         cost[:3] = -np.asarray(c, dtype=float)
         cost[3:] = 0.0
         self.lp_count += 1
         A = self._A
-        x, _, flag, info = daqp.solve(self._H, cost, A, self._bu, self._bl, self._sense)
-        if flag == 1:
-            y = np.asarray(info["lam"])
-            if _certificate(A, self._bu, self._bl, cost, x, y, self._scale):
-                s = self._sense
-                s[6:] = 0
-                s[6:][y[6:] != 0.0] = _ACTIVE
-                return LpOutcome("optimal", float(-(cost @ x)), np.asarray(x[:3]).copy(),
-                                 np.asarray(x[3:]).copy())
-        self._sense[6:] = 0
+        s = self._sense
+        if active is not None:
+            self._check_active(active)
+            s[6:] = active
+        x, _, flag, info = daqp.solve(self._H, cost, A, self._bu, self._bl, s)
+        y = np.asarray(info["lam"])
+        ok = flag == 1 and _certificate(A, self._bu, self._bl, cost, x, y, self._scale)
+        if not ok:
+            s[6:] = (y[6:] != 0.0) if flag == 1 else 0
+            xy = self._retry(cost)
+            if xy is not None:
+                x, y = xy
+                ok = True
+        if ok:
+            act = y[6:] != 0.0
+            s[6:] = act
+            self.last_active = act
+            return LpOutcome("optimal", float(-(cost @ x)), np.asarray(x[:3]).copy(),
+                             np.asarray(x[3:]).copy())
+        s[6:] = 0
+        self.last_active = None
+        return self._fallback(c)
+
+    def _retry(self, cost: FloatArray) -> tuple[FloatArray, FloatArray] | None:
+        """Re-solve an LP whose answer failed the certificate with DAQP's tight tolerances.
+
+        Starts from the working set in ``self._sense``. Returns (x, y) if the new answer
+        passes the certificate, else None (then HiGHS answers).
+        """
+        self.retries += 1
+        x, _, flag, info = daqp.solve(self._H, cost, self._A, self._bu, self._bl, self._sense,
+                                      primal_tol=_RETRY_PRIMAL_TOL, dual_tol=_RETRY_DUAL_TOL)
+        if flag != 1:
+            return None
+        y = np.asarray(info["lam"])
+        if not _certificate(self._A, self._bu, self._bl, cost, x, y, self._scale):
+            return None
+        return np.asarray(x), y
+
+    def _fallback(self, c: FloatArray) -> LpOutcome:
         self.fallbacks += 1
         if self._highs is None:
             self._highs = SupportLP()
@@ -292,6 +376,67 @@ class SupportDaqp:
             self._highs.load(self._prob)
             self._highs_loaded = True
         return self._highs.support(c)
+
+    def support_many(self, C: FloatArray, active: npt.NDArray[np.bool_] | None = None
+                     ) -> SupportBatch:
+        """``max c_k·F`` for each row of ``C`` (k, 3), certified all at once after DAQP.
+
+        Args:
+            C: (k, 3) cost directions, world.
+            active: optional (k, 3 + p) initial working set of each LP (a row of all False:
+                start from the previous LP's active set, as without ``active``).
+
+        Answers that fail the certificate (or that DAQP does not solve) are re-solved with
+        HiGHS. Stops at the first infeasible LP (``status == "infeasible"``).
+        """
+        C = np.asarray(C, dtype=float)
+        k = C.shape[0]
+        A, bu, bl, H, s = self._A, self._bu, self._bl, self._H, self._sense
+        nx = A.shape[1]
+        nr = A.shape[0]
+        if active is not None:
+            self._check_active(active)
+            given = np.asarray(active.any(axis=1), dtype=bool)
+        costs = np.zeros((k, nx))
+        costs[:, :3] = -C
+        X = np.zeros((k, nx))
+        Y = np.zeros((k, nr))
+        ok = np.zeros(k, dtype=bool)
+        for j in range(k):
+            if active is not None and given[j]:
+                s[6:] = active[j]
+            x, _, flag, info = daqp.solve(H, costs[j], A, bu, bl, s)
+            if flag == 1:
+                X[j] = x
+                y = info["lam"]
+                Y[j] = y
+                ok[j] = True
+                s[6:] = y[6:] != 0.0
+            else:
+                s[6:] = 0
+        self.lp_count += k
+        ok &= _certificates(A, bu, bl, costs, X, Y, self._scale)
+        values = np.einsum("ij,ij->i", C, X[:, :3])
+        F = X[:, :3].copy()
+        act = Y[:, 6:] != 0.0
+        for j in np.flatnonzero(~ok).tolist():
+            s[6:] = act[j]
+            xy = self._retry(costs[j])
+            if xy is not None:
+                x, y = xy
+                values[j] = float(C[j] @ x[:3])
+                F[j] = x[:3]
+                act[j] = y[6:] != 0.0
+                ok[j] = True
+                continue
+            out = self._fallback(C[j])
+            act[j] = False
+            if out.status != "optimal":
+                return SupportBatch("infeasible", values[:j], F[:j], act[:j])
+            values[j] = out.value
+            F[j] = out.F
+        self.last_active = act[-1] if k and ok[-1] else None
+        return SupportBatch("optimal", values, F, act)
 
 
 def _certificate(A: FloatArray, bu: FloatArray, bl: FloatArray, c: FloatArray,
@@ -311,3 +456,22 @@ def _certificate(A: FloatArray, bu: FloatArray, bl: FloatArray, c: FloatArray,
     dual = -(y[up] @ bu[up]) - (y[lo] @ bl[lo])
     primal = float(c @ x)
     return bool(abs(primal - dual) <= tol * max(1.0, abs(primal)) * ymax)
+
+
+def _certificates(A: FloatArray, bu: FloatArray, bl: FloatArray, C: FloatArray,
+                  X: FloatArray, Y: FloatArray, scale: FloatArray) -> npt.NDArray[np.bool_]:
+    """:func:`_certificate` for many LPs at once (rows of the costs C, X and Y)."""
+    tol = CERT_TOL
+    R = X @ A.T
+    ok = np.all(R - bu <= tol * scale, axis=1) & np.all(bl - R <= tol * scale, axis=1)
+    ymax = 1.0 + np.abs(Y).max(axis=1)
+    stat = np.abs(C + Y @ A).max(axis=1)
+    ok &= stat <= tol * ymax * (1.0 + np.abs(C).max(axis=1))
+    up = Y > 0.0
+    lo = Y < 0.0
+    ok &= ~np.any((up & (bu >= _INF)) | (lo & (bl <= -_INF)), axis=1)
+    dual = -(np.where(up, Y, 0.0) @ np.where(bu >= _INF, 0.0, bu)) \
+        - (np.where(lo, Y, 0.0) @ np.where(bl <= -_INF, 0.0, bl))
+    primal = np.einsum("ij,ij->i", C, X)
+    ok &= np.abs(primal - dual) <= tol * np.maximum(1.0, np.abs(primal)) * ymax
+    return ok

@@ -10,8 +10,20 @@ origin and solve the LP along its outward normal ``n``:
 * otherwise the new support point is added to the hull and the loop repeats.
 
 Facets whose offset is negative (origin outside the current hull) are handled by the same rule,
-so no assumption on the starting octahedron is needed. With ``complete=True`` the loop goes on
+so no assumption on the starting hull is needed. With ``complete=True`` the loop goes on
 until every facet is certified and returns the whole polytope (vertices and facets).
+
+**Warm start** (consecutive control ticks, :class:`WarmStart`). The cold start is the hull of
+the six support points along ``±e_x, ±e_y, ±e_z``. A warm start replaces it by the support
+points *at this problem* along the directions that gave the previous solve's final hull
+vertices (the previous points themselves are not reused: they need not lie in this RFP), each
+LP starting from that direction's DAQP active set of the previous solve; the loop LPs start
+from the active set of the nearest known direction (the previous worst direction among them).
+When the RFP has barely changed, the new hull is the previous final hull moved with it and its
+nearest facet is certified by the first loop LP. The certificate is the same as cold, so the
+answer is exact either way; only the number and cost of the LPs change. A warm start from a
+problem of another shape (contact set) is ignored, and one whose points span no volume falls
+back to the cold start.
 
 Unbounded RFPs are cut by the box ``|F_i| ≤ force_bound_N`` of the problem; a SUF equal to the
 bound means "at least the bound".
@@ -20,6 +32,7 @@ bound means "at least the bound".
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
@@ -30,16 +43,50 @@ from suf.problem import SufProblem
 from suf.result import Polytope, SufResult
 
 FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
 
 _START_DIRECTIONS = np.array([
     [1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0],
     [0.0, -1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, -1.0],
 ])
 
+#: A loop LP starts from the active set of a known direction at least this close (cosine).
+_NEAR_COS = 0.98
+
+
+@dataclass
+class WarmStart:
+    """What :meth:`ExactSolver.solve` carries from one problem to the next, nearby one.
+
+    Attributes:
+        shape: ``(n_lambda, n_rows)`` of the problem it came from; a problem of another shape
+            (another contact set or robot) is solved cold.
+        directions: (k, 3) support directions (world) whose support points were the vertices
+            of the final hull.
+        active: (k, 3 + n_rows) DAQP active inequality rows of each of those LPs (all False:
+            none known).
+        worst: (3,) the worst direction (normal of the certified facet), world.
+        worst_active: (3 + n_rows,) the active rows of its certifying LP (all False: none).
+    """
+
+    shape: tuple[int, int]
+    directions: FloatArray
+    active: BoolArray
+    worst: FloatArray
+    worst_active: BoolArray
+
 
 def _degenerate(method: str, t0: float, lp_count: int, status: str) -> SufResult:
     return SufResult(0.0, np.array([0.0, 0.0, -1.0]), method, status,
                      (time.perf_counter() - t0) * 1e3, lp_count)
+
+
+def _hull(points: FloatArray) -> ConvexHull | None:
+    """Incremental hull of ``points``, or None if they span no volume."""
+    try:
+        return ConvexHull(points, incremental=True)
+    except QhullError:
+        return None
 
 
 class ExactSolver:
@@ -58,26 +105,63 @@ class ExactSolver:
         self.rel_tol = rel_tol
         self.max_lps = max_lps
 
-    def solve(self, prob: SufProblem, complete: bool = False) -> SufResult:
-        """SUF [N] of ``prob``; with ``complete`` also the RFP as a :class:`Polytope`."""
+    def solve(self, prob: SufProblem, complete: bool = False,
+              warm: WarmStart | None = None) -> SufResult:
+        """SUF [N] of ``prob``; with ``complete`` also the RFP as a :class:`Polytope`.
+
+        Args:
+            prob: the problem.
+            complete: certify every facet and return the polytope.
+            warm: the ``info["warm_start"]`` of a previous result on a nearby problem of the
+                same structure (see the module docstring), or None for the cold start. It
+                changes the LPs solved, never the (certified) answer.
+
+        Returns:
+            The result; ``info["warm_start"]`` is the :class:`WarmStart` for the next call
+            and ``info["warm"]`` says whether ``warm`` was used.
+        """
         t0 = time.perf_counter()
         lp = self.lp
         lp.load(prob)
         n0 = lp.lp_count
-        pts = np.empty((6, 3))
-        for i, c in enumerate(_START_DIRECTIONS):
-            out = lp.support(c)
-            if out.status == "infeasible":
+        n_act = lp.n_ineq
+        shape = (prob.n_lambda, prob.n_rows)
+        usable = (warm is not None and warm.shape == shape and warm.directions.shape[0] >= 4
+                  and warm.active.shape == (warm.directions.shape[0], n_act))
+        dirs = np.zeros((0, 3))
+        acts = np.zeros((0, n_act), dtype=bool)
+        pts = np.zeros((0, 3))
+        hull = None
+        if usable:
+            assert warm is not None
+            batch = lp.support_many(warm.directions, warm.active)
+            if batch.status == "infeasible":
                 return _degenerate("exact", t0, lp.lp_count - n0, "infeasible")
-            pts[i] = out.F
-        try:
-            hull = ConvexHull(pts, incremental=True)
-        except QhullError:
-            # All six support points are (nearly) coplanar: the RFP has no volume.
-            return _degenerate("exact", t0, lp.lp_count - n0, "degenerate")
+            dirs, acts, pts = warm.directions, batch.active, batch.F
+            hull = _hull(pts)
+        used_warm = hull is not None
+        if hull is None:
+            batch = lp.support_many(_START_DIRECTIONS)
+            if batch.status == "infeasible":
+                return _degenerate("exact", t0, lp.lp_count - n0, "infeasible")
+            dirs = np.vstack([dirs, _START_DIRECTIONS])
+            acts = np.vstack([acts, batch.active])
+            pts = np.vstack([pts, batch.F])
+            hull = _hull(pts)
+            if hull is None:
+                # All support points are (nearly) coplanar: the RFP has no volume.
+                return _degenerate("exact", t0, lp.lp_count - n0, "degenerate")
+        # Known directions and active sets for the loop LPs' warm starts.
+        known = dirs
+        known_act = acts
+        if usable:
+            assert warm is not None
+            known = np.vstack([dirs, warm.worst[None, :]])
+            known_act = np.vstack([acts, warm.worst_active[None, :]])
         certified = np.zeros((0, 4))
         suf = None
         direction = np.array([0.0, 0.0, -1.0])
+        worst_active = np.zeros(n_act, dtype=bool)
         while lp.lp_count - n0 < self.max_lps:
             eq = hull.equations
             off = -eq[:, 3]
@@ -97,16 +181,26 @@ class ExactSolver:
             else:
                 i = int(np.argmin(off))
             n = nrm[i]
-            out = lp.support(n)
+            cos = known @ n
+            j = int(np.argmax(cos))
+            start = known_act[j] if cos[j] >= _NEAR_COS and known_act[j].any() else None
+            out = lp.support(n, start)
+            act = lp.last_active
+            act = np.zeros(n_act, dtype=bool) if act is None else act
             tol = self.rel_tol * max(1.0, abs(off[i]))
             if out.value <= off[i] + tol:
                 if suf is None:
                     suf = float(off[i])
                     direction = n.copy()
+                    worst_active = act
                     if not complete:
                         break
                 certified = np.vstack([certified, np.append(n, out.value)])
             else:
+                dirs = np.vstack([dirs, n[None, :]])
+                acts = np.vstack([acts, act[None, :]])
+                known = np.vstack([known, n[None, :]])
+                known_act = np.vstack([known_act, act[None, :]])
                 try:
                     hull.add_points(out.F[None, :])
                 except QhullError:
@@ -124,11 +218,15 @@ class ExactSolver:
         if suf <= 0.0:
             suf, status = 0.0, "degenerate"
         polytope = _polytope(hull) if complete else None
+        verts = np.sort(hull.vertices)
+        nxt = WarmStart(shape, dirs[verts].copy(), acts[verts].copy(), direction.copy(),
+                        worst_active.copy())
         hull.close()
         return SufResult(suf, direction, "exact", status, (time.perf_counter() - t0) * 1e3,
                          lp.lp_count - n0, polytope,
                          {"force_bound_N": prob.force_bound_N,
-                          "at_force_bound": bool(suf >= prob.force_bound_N * (1 - 1e-9))})
+                          "at_force_bound": bool(suf >= prob.force_bound_N * (1 - 1e-9)),
+                          "warm": used_warm, "warm_start": nxt})
 
 
 def _polytope(hull: ConvexHull) -> Polytope:

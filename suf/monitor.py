@@ -19,13 +19,22 @@ moment ``radius·e_z × λ_t`` of the friction forces, which the SUF does not ne
 worst force is usually friction-limited.
 
 Costs: one :class:`~suf.problem.ProblemBuilder` and one solver per contact set are created
-on first use and reused (warm starts from the previous tick); a tick is one RNEA, a few
-Jacobians and the solve (exact: about 10-15 warm-started LPs, ≈ 2 ms here).
+on first use and reused; a tick is one RNEA, a few Jacobians and the solve.
+
+Warm start across ticks (exact method, see :mod:`suf.exact`): each tick's
+:class:`~suf.exact.WarmStart` (the directions of the final hull's vertices and each LP's DAQP
+active set) starts the next tick's solve when the contact set is the same as at the previous
+tick and no component of ``q`` moved by more than ``warm_max_jump``; otherwise (first tick,
+a contact made or broken, a jump) the tick is solved cold. The answer is certified the same
+way either way. Torso push on ANYmal B, 4 feet (+ 2 prongs): ≈ 21-24 LPs per tick either way,
+but warm-started LPs take a few DAQP iterations instead of 30-60 and are certified in one
+batch (``tools/bench_suf_monitor.py``).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -33,6 +42,7 @@ import numpy.typing as npt
 
 from suf.blas import limit_blas_threads
 from suf.errors import SufInputError
+from suf.exact import ExactSolver, WarmStart
 from suf.methods import METHODS, SufSolver, make_solver
 from suf.models import wbc_contacts
 from suf.problem import ProblemBuilder
@@ -42,6 +52,16 @@ FloatArray = npt.NDArray[np.float64]
 
 #: URDF file names of case files (:mod:`suf.case`) by the description's URDF file name.
 _CASE_URDF = {"anymal.urdf": "anymal.urdf", "anymal-kinova.urdf": "anymal-kinova.urdf"}
+
+
+@dataclass
+class _ContactSet:
+    """Builder, solver and warm-start state of one contact set."""
+
+    builder: ProblemBuilder
+    solver: SufSolver
+    warm: WarmStart | None = None
+    q: FloatArray | None = None
 
 
 class SufMonitor:
@@ -56,11 +76,16 @@ class SufMonitor:
         tau_max: (n_joints,) torque limits [N·m]; None: ``rm.tau_max_Nm``.
         limit_blas: set numpy's OpenBLAS to one thread (process-wide; see :mod:`suf.blas`),
             which keeps small products fast on a loaded machine.
+        warm_start: start each exact solve from the previous tick's (module docstring).
+        warm_max_jump: largest change of any component of ``q`` since the previous tick
+            (base position [m], quaternion components, joint angles [rad]) that still
+            warm-starts; a larger jump is solved cold.
     """
 
     def __init__(self, rm: Any, end_effector: str | None = None, method: str = "exact",
                  mu: float | None = None, tau_max: FloatArray | None = None,
-                 limit_blas: bool = True) -> None:
+                 limit_blas: bool = True, warm_start: bool = True,
+                 warm_max_jump: float = 0.1) -> None:
         if method not in METHODS:
             raise SufInputError(f"method: expected one of {', '.join(METHODS)}, "
                                 f"got {method!r}")
@@ -78,12 +103,21 @@ class SufMonitor:
         if self.tau_max.shape != (rm.n_joints,):
             raise SufInputError(f"tau_max: expected {rm.n_joints} limits [N·m], "
                                 f"got shape {self.tau_max.shape}")
-        self._sets: dict[tuple[str, ...], tuple[ProblemBuilder, SufSolver]] = {}
+        if not (np.isfinite(warm_max_jump) and warm_max_jump >= 0.0):
+            raise SufInputError(f"warm_max_jump: expected a finite value >= 0, "
+                                f"got {warm_max_jump!r}")
+        self.warm_start = bool(warm_start)
+        self.warm_max_jump = float(warm_max_jump)
+        self._sets: dict[tuple[str, ...], _ContactSet] = {}
+        self._last_key: tuple[str, ...] | None = None
         if limit_blas:
             limit_blas_threads(1)
 
     def _entry(self, contacts: Sequence[str]) -> tuple[ProblemBuilder, SufSolver]:
-        key = tuple(contacts)
+        st = self._state(tuple(contacts))
+        return st.builder, st.solver
+
+    def _state(self, key: tuple[str, ...]) -> _ContactSet:
         entry = self._sets.get(key)
         if entry is None:
             if not key:
@@ -97,7 +131,7 @@ class SufMonitor:
                                         f"(known: {', '.join(known)})")
             builder = ProblemBuilder(self.rm.model, wbc_contacts(self.rm, key),
                                      self.end_effector, self.mu, self.tau_max)
-            entry = (builder, make_solver(self.method))
+            entry = _ContactSet(builder, make_solver(self.method))
             self._sets[key] = entry
         return entry
 
@@ -118,16 +152,34 @@ class SufMonitor:
 
         Returns:
             :class:`SufResult`; ``time_ms`` includes building the matrices; ``direction`` is
-            the worst force direction (world, force on the robot).
+            the worst force direction (world, force on the robot); exact: ``info["warm"]``
+            says whether the tick was warm-started.
         """
         import time
 
         t0 = time.perf_counter()
-        builder, solver = self._entry(contacts)
+        key = tuple(contacts)
+        st = self._state(key)
         q = np.asarray(q, dtype=float)
         if q.shape != (self.rm.nq,) or not np.all(np.isfinite(q)):
             raise SufInputError(f"q: expected {self.rm.nq} finite values, got shape {q.shape}")
-        res = solver.solve(builder.build(q, v, a))
+        prob = st.builder.build(q, v, a)
+        solver = st.solver
+        if isinstance(solver, ExactSolver):
+            warm = None
+            if (self.warm_start and key == self._last_key and st.warm is not None
+                    and st.q is not None
+                    and float(np.abs(q - st.q).max()) <= self.warm_max_jump):
+                warm = st.warm
+            # Until this solve succeeds, the next tick starts cold.
+            self._last_key = None
+            res = solver.solve(prob, warm=warm)
+            st.warm = res.info.pop("warm_start", None)
+            st.q = q.copy()
+        else:
+            self._last_key = None
+            res = solver.solve(prob)
+        self._last_key = key
         res.time_ms = (time.perf_counter() - t0) * 1e3
         res.info["end_effector"] = self.end_effector
         res.info["contacts"] = list(contacts)

@@ -8,6 +8,9 @@ per stage, CAN accounting and what the phase logic and the supervisor did. ``--j
 JSON object on the last line.
 
 This is a benchmark, not a test: deadline misses depend on the machine and on what else runs.
+``--probe`` runs the platform probe of ``tools/bench_jitter.py`` (a do-nothing loop at the same
+rate, in its own process) beside the trial for the same time, so that the misses the machine
+imposes on *any* loop at those moments are printed next to the controller's.
 """
 
 from __future__ import annotations
@@ -33,6 +36,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--fifo", action="store_true",
                    help="--realtime-setup: SCHED_FIFO and mlockall for the robot process, "
                    "SCHED_FIFO for the sim bank")
+    p.add_argument("--probe", action="store_true",
+                   help="run a do-nothing loop at the same rate beside it (the platform floor)")
     p.add_argument("--json", action="store_true")
     return p.parse_args(argv)
 
@@ -47,8 +52,24 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                "--suf-rate", str(args.suf_rate), "--summary", str(summary)]
         if args.fifo:
             cmd.append("--realtime-setup")
-        proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True,
-                              timeout=args.duration * 4 + 120)
+        probe = None
+        if args.probe:
+            probe = subprocess.Popen(
+                [sys.executable, str(REPO / "tools" / "bench_jitter.py"), "--child", "plain",
+                 "--duration", str(args.duration + 5.0), "--rate", str(args.rate)],
+                stdout=subprocess.PIPE, text=True)
+        try:
+            proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True,
+                                  timeout=args.duration * 4 + 120)
+        finally:
+            probe_out: dict[str, Any] | None = None
+            if probe is not None:
+                try:
+                    out, _ = probe.communicate(timeout=args.duration + 60)
+                    probe_out = json.loads(out.strip().splitlines()[-1])
+                except (subprocess.TimeoutExpired, ValueError, IndexError):
+                    probe.kill()
+                    probe.wait(timeout=10)
         if not summary.exists():
             raise RuntimeError(f"run_robot wrote no summary (exit {proc.returncode}): "
                                f"{proc.stderr[-2000:]}")
@@ -69,6 +90,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "sim_skipped_periods": s.get("sim", {}).get("counters", {}).get("skipped_periods"),
         "controller_fault": s.get("controller_fault"),
         "safety_latched": s.get("safety_latched"),
+        "platform_probe": probe_out,
     }
 
 
@@ -83,6 +105,11 @@ def main(argv: list[str] | None = None) -> int:
         for stage, v in (out["stage_time_ms"] or {}).items():
             print(f"  {stage:10s} median {v['median_ms']:.3f} ms  p99 {v['p99_ms']:.3f} ms  "
                   f"max {v['max_ms']:.1f} ms")
+        pr = out["platform_probe"]
+        if pr:
+            print(f"platform probe (a do-nothing {args.rate:.0f} Hz loop beside it): woke later "
+                  f"than a period {100 * pr['late_over_period_fraction']:.2f} %, max "
+                  f"{pr['late_max_ms']:.1f} ms, >50 ms {pr['late_over_50ms']}")
     print(json.dumps(out))
     return 0
 

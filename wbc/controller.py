@@ -120,11 +120,19 @@ class WholeBodyController:
         backend: QP backend of the HQP (``daqp`` or ``proxsuite``).
         joint_kd_Nms_rad: Joint damping added by the actuators around the integrated velocity.
         regularisation: Level-5 weights (torques, contact forces).
+        degrade_from_level: Lowest-priority levels (this index and below in priority: 3 =
+            swing feet and torque minimisation) that may be dropped for a tick when both
+            backends fail on them: the tick then uses the optimum of the higher levels, which
+            is verified against level 1 (dynamics, friction, torque bounds) like any solution.
+            A failure at a higher level, or infeasibility, always raises. ``None``: never.
+        max_degraded_ticks: Consecutive degraded ticks allowed; one more raises the error
+            (the safe path), e.g. 8 ticks = 20 ms at 400 Hz.
     """
 
     def __init__(self, rm: RobotModel, rate_hz: float = 400.0, *, backend: str = "daqp",
                  joint_kd_Nms_rad: float = 0.5,
-                 regularisation: Regularisation | None = None) -> None:
+                 regularisation: Regularisation | None = None,
+                 degrade_from_level: int | None = 3, max_degraded_ticks: int = 8) -> None:
         self.rm = rm
         self.dt = 1.0 / rate_hz
         self.data = rm.new_data()
@@ -135,6 +143,12 @@ class WholeBodyController:
         # not infeasibility): nothing from the failed solve is used.
         self.fallback = HqpSolver("proxsuite" if backend == "daqp" else "daqp")
         self.fallback_solves = 0
+        self.degrade_from_level = degrade_from_level
+        self.max_degraded_ticks = int(max_degraded_ticks)
+        self.degraded_ticks = 0
+        """Ticks solved with low-priority levels dropped (total)."""
+        self.consecutive_degraded = 0
+        self.last_degraded_error: str | None = None
         self.joint_kd = joint_kd_Nms_rad
         self._frame_of = {n: rm.contact_frame_ids([n])[0] for n in rm.contact_names}
         self._contacts: dict[tuple[str, ...], tuple[Contact, ...]] = {}
@@ -227,12 +241,15 @@ class WholeBodyController:
             try:
                 sol = self.fallback.solve(problem)
             except SolverError as second:
-                raise type(second)(
+                err = type(second)(
                     f"the fallback backend ({self.fallback.backend.name}) failed too ({second}); "
                     f"the primary ({self.solver.backend.name}) had: {first}",
                     level_index=second.level_index,
                     level_name=second.level_name, status=second.status, qp=second.qp,
-                    context=second.context) from first
+                    context=second.context)
+                sol = self._degraded(problem, first, second, err)
+        else:
+            self.consecutive_degraded = 0
         t3 = perf()
         forces_all = sol.forces.copy()
         forces = {c.name: forces_all[i] for i, c in enumerate(contacts)}
@@ -240,6 +257,23 @@ class WholeBodyController:
             tau_Nm=sol.tau.copy(), qdd=sol.qdd.copy(), forces_N=forces, task_errors=errors,
             level_status=tuple([r.status for r in sol.levels]),
             times_s={"model": t1 - t0, "build": t2 - t1, "solve": t3 - t2}, solution=sol)
+
+    def _degraded(self, problem: WbcProblem, first: SolverError, second: SolverError,
+                  err: SolverError) -> HqpSolution:
+        """Both backends failed: solve the higher levels only, or raise ``err``."""
+        k = min(first.level_index, second.level_index)
+        if (self.degrade_from_level is None or isinstance(second, InfeasibleProblem)
+                or k < max(self.degrade_from_level, 1)
+                or self.consecutive_degraded >= self.max_degraded_ticks):
+            raise err from first
+        try:
+            sol = self.solver.solve(problem, n_levels=k)
+        except SolverError as third:
+            raise err from third
+        self.degraded_ticks += 1
+        self.consecutive_degraded += 1
+        self.last_degraded_error = str(err)
+        return sol
 
     def command(self, out: WbcOutput, v: FloatArray) -> JointCommand:
         """Actuator command of a solution: torque feed-forward plus joint damping."""

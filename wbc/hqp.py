@@ -66,7 +66,9 @@ class LevelReport:
         name: Level name.
         status: ``"solved_ls"`` (least-squares optimum was feasible), ``"solved_qp"`` (QP
             backend), ``"no_freedom"`` (task cannot move in the remaining freedom; skipped),
-            ``"empty"`` (no rows), ``"equalities"`` (level 0's equality solve).
+            ``"empty"`` (no rows), ``"equalities"`` (level 0's equality solve), ``"dropped"``
+            (not solved: :meth:`HqpSolver.solve` was asked for fewer levels; its residual and
+            violation are reported at the final x, which leaves it unoptimised).
         n_free: Dimension of the freedom left when the level started.
         rank: Rank of the level's equality rows in that freedom.
         residual: ``‖w ∘ (A x − b)‖`` at the final x (task units).
@@ -106,6 +108,10 @@ class HqpSolution:
     levels: tuple[LevelReport, ...]
     solve_time_s: float
     backend: str
+
+    def dropped_levels(self) -> tuple[int, ...]:
+        """Return the indices of the levels left out of the solve (``n_levels``)."""
+        return tuple(i for i, r in enumerate(self.levels) if r.status == "dropped")
 
     def no_freedom_levels(self) -> tuple[int, ...]:
         """Return the indices of the levels skipped because no freedom was left."""
@@ -479,8 +485,14 @@ class HqpSolver:
 
     # ----------------------------------------------------------------------------------------
 
-    def solve(self, problem: WbcProblem | Sequence[Level]) -> HqpSolution:
+    def solve(self, problem: WbcProblem | Sequence[Level],
+              n_levels: int | None = None) -> HqpSolution:
         """Solve the hierarchy; raises instead of returning anything from a failed solve.
+
+        ``n_levels`` solves only the first ``n_levels`` levels (at least 1); the others are
+        reported as ``"dropped"``. The result is then the optimum of the truncated hierarchy,
+        verified against level 0 like any other (the controller's degraded path when a
+        low-priority level cannot be solved).
 
         Raises:
             NonFiniteInput: a level contains NaN/inf (NaN for bounds).
@@ -494,8 +506,10 @@ class HqpSolver:
             levels = tuple(problem)
         if not levels:
             raise ValueError("solve needs at least one level")
+        if n_levels is not None and not 1 <= n_levels <= len(levels):
+            raise ValueError(f"n_levels must be in 1..{len(levels)}, got {n_levels}")
         try:
-            x, reports = self._solve_levels(levels, problem)
+            x, reports = self._solve_levels(levels, problem, n_levels or len(levels))
         except SolverError:
             raise
         except (FloatingPointError, np.linalg.LinAlgError, ValueError) as exc:
@@ -520,7 +534,8 @@ class HqpSolver:
             raise NonFiniteInput(bad)
 
     def _solve_levels(
-        self, levels: Sequence[Level], problem: WbcProblem | Sequence[Level]
+        self, levels: Sequence[Level], problem: WbcProblem | Sequence[Level],
+        n_solve: int,
     ) -> tuple[FloatArray, tuple[LevelReport, ...]]:
         perf = _perf
         L0 = levels[0]
@@ -549,7 +564,7 @@ class HqpSolver:
         n_free = [n]
         ranks = [rank0]
         iters = [0]
-        n_levels = len(levels)
+        n_levels = n_solve
         for k in range(1, n_levels):
             t0 = perf()
             L = levels[k]
@@ -647,6 +662,12 @@ class HqpSolver:
             ranks.append(rank)
             iters.append(it)
             times.append(perf() - t0)
+        for _ in range(n_levels, len(levels)):
+            statuses.append("dropped")
+            n_free.append(Z.shape[1])
+            ranks.append(0)
+            iters.append(0)
+            times.append(0.0)
         x = x0
         # Verify against level 0 (and the fixed slacks).
         if not math.isfinite(float(x.sum())):

@@ -120,8 +120,41 @@ class LoopStats:
                 "realtime": self.realtime}
 
 
+#: The open /dev/cpu_dma_latency request (kept for the life of the process: closing the file
+#: withdraws the request).
+_PM_QOS_FD: int | None = None
+
+
+def hold_cpu_latency(latency_us: int = 0, path: str = "/dev/cpu_dma_latency") -> object:
+    """Ask the kernel's PM QoS to keep the CPUs out of idle states deeper than ``latency_us``.
+
+    What cyclictest does: the request holds while the file stays open, so the descriptor is
+    kept for the life of the process. On a VM whose idle vCPUs halt (cpuidle ``haltpoll``),
+    a 0 µs request makes the guest poll instead of halting, which here cut the wake-up
+    latency of a 400 Hz sleeping loop from p99 100 ms to 1.5 ms (docs/realtime.md).
+    Returns the latency held [µs] or the reason it failed (never raises).
+    """
+    global _PM_QOS_FD
+    if _PM_QOS_FD is not None:
+        return latency_us
+    try:
+        fd = os.open(path, os.O_WRONLY)
+    except OSError as exc:
+        return f"unavailable: {exc}"
+    try:
+        os.write(fd, int(latency_us).to_bytes(4, "little", signed=True))
+    except OSError as exc:
+        os.close(fd)
+        return f"failed: {exc}"
+    _PM_QOS_FD = fd
+    return latency_us
+
+
 def setup_realtime(priority: int = 80, cpu: int | None = None) -> dict[str, object]:
-    """Try SCHED_FIFO, CPU affinity and mlockall; report what worked (never raises)."""
+    """Try SCHED_FIFO, CPU affinity, mlockall and a 0 µs CPU-latency request.
+
+    Reports what worked, per item (never raises).
+    """
     report: dict[str, object] = {}
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
@@ -145,6 +178,7 @@ def setup_realtime(priority: int = 80, cpu: int | None = None) -> dict[str, obje
             report["mlockall"] = f"failed: errno {ctypes.get_errno()}"
     except OSError as exc:
         report["mlockall"] = f"unavailable: {exc}"
+    report["cpu_dma_latency_us"] = hold_cpu_latency(0)
     return report
 
 

@@ -266,6 +266,8 @@ class WbcTrial:
                            else finite_or_none(self.suf_worker.latest().suf_N)),
             "solver_failures": self.solver_failures,
             "fallback_solves": self.controller.fallback_solves,
+            "degraded_ticks": self.controller.degraded_ticks,
+            "last_degraded_error": self.controller.last_degraded_error,
             "max_abs_tau_ratio": self.max_tau_ratio,
             "max_abs_tau_cmd_Nm": self.max_tau_cmd.tolist(),
             "level_status_counts": self.level_status,

@@ -350,3 +350,99 @@ def test_controller_falls_back_then_reports_both_backends(robot):
     with pytest.raises(SolverError, match=r"fallback backend \(proxsuite\).*primary \(daqp\)"):
         ctrl.compute(q, v, targets)
     assert ctrl.fallback_solves == 2
+
+
+class _FailFromLevel:
+    """Fault injection around a real backend: every QP at level ≥ ``level`` reports failure."""
+
+    def __init__(self, inner, level: int) -> None:
+        self.inner = inner
+        self.level = level
+        self.name = f"{inner.name}-fail-from-{level}"
+        self.injected = 0
+
+    def solve(self, key, H, g, C, lb, ub, z_guess, first=False):
+        from wbc.hqp import QpResult
+
+        if key[0] >= self.level:
+            self.injected += 1
+            return QpResult(np.full(H.shape[0], np.nan), "INJECTED_FAILURE", False, False, 0)
+        return self.inner.solve(key, H, g, C, lb, ub, z_guess, first)
+
+
+def _on_prongs_targets(robot):
+    from wbc.controller import PhaseTargets
+
+    q = robot.q_on_prongs()
+    prongs = tuple(robot.prong_frame_ids)
+    targets = PhaseTargets(
+        phase="ON_PRONGS", contacts=(*robot.desc.feet, *prongs), fz_max_N={"LF_FOOT": 5.0},
+        base_p_world=q[:3].copy(), base_v_world=np.zeros(3), base_a_world=np.zeros(3),
+        base_R_world=np.eye(3), base_w_world=np.zeros(3), swing={})
+    return q, np.zeros(robot.nv), targets
+
+
+def test_controller_drops_only_low_priority_levels_for_a_bounded_number_of_ticks(robot):
+    """Both backends fail at torque minimisation: the tick uses the optimum of levels 1–4."""
+    from wbc.controller import WholeBodyController
+    from wbc.errors import SolverError
+    from wbc.hqp import DaqpBackend, HqpSolver, ProxsuiteBackend
+
+    q, v, targets = _on_prongs_targets(robot)
+    ctrl = WholeBodyController(robot, 400.0, backend="daqp", max_degraded_ticks=3)
+    reference = HqpSolver(DaqpBackend(), ls_first=False)
+    ctrl.solver = HqpSolver(_FailFromLevel(DaqpBackend(), 4), ls_first=False)
+    ctrl.fallback = HqpSolver(_FailFromLevel(ProxsuiteBackend(), 4), ls_first=False)
+    out = ctrl.compute(q, v, targets)
+    assert out.level_status[4] == "dropped"
+    assert ctrl.degraded_ticks == 1 and "torque_min" in (ctrl.last_degraded_error or "")
+    expected = reference.solve(ctrl.last_problem, n_levels=4)
+    np.testing.assert_allclose(out.tau_Nm, expected.tau, atol=1e-6)
+    # The degraded solution still satisfies level 1: torque bounds, friction, dynamics.
+    assert np.all(np.abs(out.tau_Nm[:12]) <= robot.tau_max_Nm[:12] + 1e-6)
+    full = reference.solve(ctrl.last_problem)
+    assert full.levels[1].residual == pytest.approx(out.solution.levels[1].residual, abs=1e-6)
+    for _ in range(2):
+        ctrl.compute(q, v, targets)
+    assert ctrl.consecutive_degraded == 3
+    with pytest.raises(SolverError, match="fallback backend"):
+        ctrl.compute(q, v, targets)  # the 4th consecutive degraded tick goes to the safe path
+    # A healthy tick resets the count.
+    ctrl.solver = HqpSolver(DaqpBackend())
+    ctrl.compute(q, v, targets)
+    assert ctrl.consecutive_degraded == 0
+
+
+def test_controller_never_drops_a_high_priority_level(robot):
+    """A failure at the torso levels raises: only swing feet and torque min may be dropped."""
+    from wbc.controller import WholeBodyController
+    from wbc.errors import SolverError
+    from wbc.hqp import DaqpBackend, HqpSolver, ProxsuiteBackend
+
+    q, v, targets = _on_prongs_targets(robot)
+    ctrl = WholeBodyController(robot, 400.0, backend="daqp")
+    ctrl.solver = HqpSolver(_FailFromLevel(DaqpBackend(), 1), ls_first=False)
+    ctrl.fallback = HqpSolver(_FailFromLevel(ProxsuiteBackend(), 1), ls_first=False)
+    with pytest.raises(SolverError):
+        ctrl.compute(q, v, targets)
+    assert ctrl.degraded_ticks == 0
+    never = WholeBodyController(robot, 400.0, backend="daqp", degrade_from_level=None)
+    never.solver = HqpSolver(_FailFromLevel(DaqpBackend(), 4), ls_first=False)
+    never.fallback = HqpSolver(_FailFromLevel(ProxsuiteBackend(), 4), ls_first=False)
+    with pytest.raises(SolverError):
+        never.compute(q, v, targets)
+
+
+def test_hqp_n_levels_validates_and_reports_dropped(robot):
+    from wbc.hqp import DaqpBackend, HqpSolver
+
+    q, v, targets = _on_prongs_targets(robot)
+    from wbc.controller import WholeBodyController
+
+    ctrl = WholeBodyController(robot, 400.0)
+    ctrl.compute(q, v, targets)
+    hqp = HqpSolver(DaqpBackend())
+    sol = hqp.solve(ctrl.last_problem, n_levels=3)
+    assert sol.dropped_levels() == (3, 4)
+    with pytest.raises(ValueError, match="n_levels"):
+        hqp.solve(ctrl.last_problem, n_levels=0)

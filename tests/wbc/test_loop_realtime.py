@@ -1,0 +1,45 @@
+"""The realtime set-up helpers: they report what they did and never raise."""
+
+from __future__ import annotations
+
+import os
+
+import wbc.loop as loop
+
+
+def test_hold_cpu_latency_writes_the_request_and_keeps_the_file_open(tmp_path, monkeypatch):
+    monkeypatch.setattr(loop, "_PM_QOS_FD", None)
+    target = tmp_path / "cpu_dma_latency"
+    target.write_bytes(b"")
+    assert loop.hold_cpu_latency(0, str(target)) == 0
+    fd = loop._PM_QOS_FD
+    assert fd is not None
+    try:
+        assert target.read_bytes() == (0).to_bytes(4, "little", signed=True)
+        os.fstat(fd)  # still open: closing it would withdraw the request
+        assert loop.hold_cpu_latency(0, str(target)) == 0  # held once per process
+    finally:
+        os.close(fd)
+
+
+def test_hold_cpu_latency_reports_a_missing_device(tmp_path, monkeypatch):
+    monkeypatch.setattr(loop, "_PM_QOS_FD", None)
+    out = loop.hold_cpu_latency(0, str(tmp_path / "missing"))
+    assert isinstance(out, str) and out.startswith("unavailable")
+    assert loop._PM_QOS_FD is None
+
+
+def test_setup_realtime_reports_every_item():
+    """In a child process: mlockall and the latency request last for the whole process."""
+    import json
+    import subprocess
+    import sys
+
+    code = ("import json, wbc.loop as l; print(json.dumps(l.setup_realtime(priority=1), "
+            "default=str))")
+    from pathlib import Path
+
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=60, check=True, cwd=Path(__file__).resolve().parents[2])
+    report = json.loads(out.stdout.strip().splitlines()[-1])
+    assert set(report) >= {"sched_fifo", "mlockall", "cpu_dma_latency_us"}

@@ -45,7 +45,9 @@ def test_on_prongs_pose_positive_and_equal_to_case_file(monitor, rm, contacts):
     assert ref.status == "optimal"
     assert res.suf_N == pytest.approx(ref.suf_N, rel=1e-6)
     # Second call (warm start) gives the same answer.
-    assert monitor.compute(q, contacts).suf_N == pytest.approx(res.suf_N, rel=1e-7)
+    again = monitor.compute(q, contacts)
+    assert again.info["warm"] is True
+    assert again.suf_N == pytest.approx(res.suf_N, rel=1e-7)
 
 
 def test_contact_points_are_sphere_bottoms_on_the_floor(monitor, rm):
@@ -86,6 +88,23 @@ def test_bad_input_names_the_field(monitor, rm):
         SufMonitor(rm, end_effector="nowhere")
     with pytest.raises(SufInputError, match="method"):
         SufMonitor(rm, method="magic")
+    with pytest.raises(SufInputError, match="warm_max_jump"):
+        SufMonitor(rm, warm_max_jump=float("nan"))
+
+
+def test_warm_ticks_equal_cold_ticks(rm):
+    """The monitor's warm-started ticks give what a monitor without warm starts gives."""
+    warm = SufMonitor(rm)
+    cold = SufMonitor(rm, warm_start=False)
+    q0 = rm.q_on_prongs()
+    for k in range(6):
+        q = q0.copy()
+        q[7:] += 0.02 * np.cos(0.4 * k + np.arange(12))
+        a = warm.compute(q, FEET + PRONGS)
+        b = cold.compute(q, FEET + PRONGS)
+        assert a.info["warm"] is (k > 0)
+        assert b.info["warm"] is False
+        assert a.suf_N == pytest.approx(b.suf_N, rel=1e-7)
 
 
 def test_arm_robot_defaults_to_the_arm_end_effector():

@@ -328,17 +328,11 @@ def test_controller_compute_builds_the_task_levels(robot):
 
 def test_controller_falls_back_then_reports_both_backends(robot):
     """A real backend capped at one iteration fails; the fallback takes over, or both fail."""
-    from wbc.controller import PhaseTargets, WholeBodyController
+    from wbc.controller import WholeBodyController
     from wbc.errors import SolverError
     from wbc.hqp import DaqpBackend, HqpSolver, ProxsuiteBackend
 
-    q = robot.q_on_prongs()
-    prongs = tuple(robot.prong_frame_ids)
-    targets = PhaseTargets(
-        phase="ON_PRONGS", contacts=(*robot.desc.feet, *prongs), fz_max_N={"LF_FOOT": 5.0},
-        base_p_world=q[:3].copy(), base_v_world=np.zeros(3), base_a_world=np.zeros(3),
-        base_R_world=np.eye(3), base_w_world=np.zeros(3), swing={})
-    v = np.zeros(robot.nv)
+    q, v, targets = _on_prongs_targets(robot)
     ctrl = WholeBodyController(robot, 400.0, backend="daqp")
     good = ctrl.compute(q, v, targets)
     assert "solved_qp" in good.level_status  # the 5 N cap binds: a QP runs

@@ -14,6 +14,7 @@ whole-body tasks are what holds the robot.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Mapping
@@ -109,6 +110,10 @@ class WbcOutput:
     level_status: tuple[str, ...]
     times_s: dict[str, float]
     solution: HqpSolution | None = None
+    caps_lifted: tuple[str, ...] = ()
+    """Contacts whose normal-force cap (a make or release blend) was lifted this tick because
+    level 1 was infeasible with it: the other contacts cannot carry the load within the
+    friction and torque limits. The phase logic must stop releasing them."""
 
 
 class WholeBodyController:
@@ -127,12 +132,17 @@ class WholeBodyController:
             A failure at a higher level, or infeasibility, always raises. ``None``: never.
         max_degraded_ticks: Consecutive degraded ticks allowed; one more raises the error
             (the safe path), e.g. 8 ticks = 20 ms at 400 Hz.
+        lift_caps_on_infeasible: When level 1 is infeasible while some contacts' normal forces
+            are capped by a blend, solve again without those caps (the contact keeps carrying
+            what it must) and report them in :attr:`WbcOutput.caps_lifted`; infeasibility
+            without caps still raises.
     """
 
     def __init__(self, rm: RobotModel, rate_hz: float = 400.0, *, backend: str = "daqp",
                  joint_kd_Nms_rad: float = 0.5,
                  regularisation: Regularisation | None = None,
-                 degrade_from_level: int | None = 3, max_degraded_ticks: int = 8) -> None:
+                 degrade_from_level: int | None = 3, max_degraded_ticks: int = 8,
+                 lift_caps_on_infeasible: bool = True) -> None:
         self.rm = rm
         self.dt = 1.0 / rate_hz
         self.data = rm.new_data()
@@ -149,6 +159,9 @@ class WholeBodyController:
         """Ticks solved with low-priority levels dropped (total)."""
         self.consecutive_degraded = 0
         self.last_degraded_error: str | None = None
+        self.lift_caps_on_infeasible = bool(lift_caps_on_infeasible)
+        self.caps_lifted_ticks = 0
+        """Ticks solved with blend caps lifted (total)."""
         self.joint_kd = joint_kd_Nms_rad
         self._frame_of = {n: rm.contact_frame_ids([n])[0] for n in rm.contact_names}
         self._contacts: dict[tuple[str, ...], tuple[Contact, ...]] = {}
@@ -191,8 +204,29 @@ class WholeBodyController:
 
         Raises:
             NonFiniteInput: q, v or a target is not finite.
+            InfeasibleProblem: level 1 cannot hold (also with the blend caps lifted).
             SolverError: a level failed (carries the problem).
         """
+        try:
+            return self._compute(q, v, targets)
+        except InfeasibleProblem:
+            capped = tuple(n for n, fz in (targets.fz_max_N or {}).items()
+                           if n in targets.contacts and math.isfinite(fz))
+            if not (self.lift_caps_on_infeasible and capped):
+                raise
+            uncapped = dataclasses.replace(
+                targets, fz_max_N={n: fz for n, fz in targets.fz_max_N.items()
+                                   if n not in capped})
+            try:
+                out = self._compute(q, v, uncapped)
+            except InfeasibleProblem:
+                pass
+            else:
+                self.caps_lifted_ticks += 1
+                return dataclasses.replace(out, caps_lifted=capped)
+            raise
+
+    def _compute(self, q: FloatArray, v: FloatArray, targets: PhaseTargets) -> WbcOutput:
         model, data = self._model, self.data
         perf = time.perf_counter
         t0 = perf()

@@ -209,6 +209,25 @@ class PhaseManager:
         self.releasing.add(name)
         self._after_release[name] = then
 
+    def release_stalled(self, names: tuple[str, ...], t: float) -> None:
+        """The controller had to lift the blend caps of ``names`` (level 1 infeasible with them).
+
+        A contact being released stays in contact: its release is abandoned (the other
+        contacts cannot carry its load within the friction and torque limits), with a warning
+        event; a rise that was releasing the prongs returns to ON_PRONGS. Contacts being made
+        keep their blend (the cap only limits how fast they take load).
+        """
+        stopped = [n for n in names if n in self.releasing]
+        for n in stopped:
+            self.releasing.discard(n)
+            self.ramps.pop(n, None)
+            self._after_release.pop(n, None)
+            self._event(t, "warning", f"release of {n} stopped: the other contacts cannot "
+                        "carry its load within the friction and torque limits; it stays in "
+                        "contact")
+        if stopped and self.phase is Phase.RISE and any(p in stopped for p in self.prongs):
+            self._enter(Phase.ON_PRONGS, t)
+
     # ------------------------------------------------------------------ requests
     def request(self, what: str, t: float) -> tuple[bool, str]:
         """Ask for a transition; returns (accepted, reason).

@@ -210,6 +210,8 @@ class WbcTrial:
             forces = self.last.forces_N if self.last is not None else None
             targets = self.phases.targets(t_s, est.q, est.v, forces)
             out = self.controller.compute(est.q, est.v, targets)
+            if out.caps_lifted:
+                self.phases.release_stalled(out.caps_lifted, t_s)
             cmd = self.controller.command(out, est.v)
             t2 = time.perf_counter()
             timer.record("control", t2 - t1)
@@ -267,6 +269,7 @@ class WbcTrial:
             "solver_failures": self.solver_failures,
             "fallback_solves": self.controller.fallback_solves,
             "degraded_ticks": self.controller.degraded_ticks,
+            "caps_lifted_ticks": self.controller.caps_lifted_ticks,
             "last_degraded_error": self.controller.last_degraded_error,
             "max_abs_tau_ratio": self.max_tau_ratio,
             "max_abs_tau_cmd_Nm": self.max_tau_cmd.tolist(),

@@ -67,6 +67,8 @@ class WarmStart:
             none known).
         worst: (3,) the worst direction (normal of the certified facet), world.
         worst_active: (3 + n_rows,) the active rows of its certifying LP (all False: none).
+        needed: (k,) True for a direction whose point could not be dropped from the hull
+            (pruning, see :class:`ExactSolver`); None: all False.
     """
 
     shape: tuple[int, int]
@@ -74,6 +76,7 @@ class WarmStart:
     active: BoolArray
     worst: FloatArray
     worst_active: BoolArray
+    needed: BoolArray | None = None
 
 
 def _degenerate(method: str, t0: float, lp_count: int, status: str) -> SufResult:
@@ -95,15 +98,28 @@ class ExactSolver:
     The support LPs are solved by :class:`suf.dense_lp.SupportDaqp` (DAQP, certified, HiGHS
     fallback).
 
+    Pruning of the warm start: the final hull usually has more vertices than it takes to keep
+    every facet at least as far from the origin as the SUF. After each (not ``complete``)
+    solve, up to ``prune_trials`` vertices, farthest from the origin first, are tried: a vertex
+    is dropped from the returned :class:`WarmStart` if the hull of the others still has no
+    facet nearer than the SUF, else marked ``needed`` (tried again only after the hull gained
+    a point). Each trial is one hull of about 20 points (≈ 40 µs); each dropped vertex saves
+    one LP at every later warm tick.
+
     Args:
         rel_tol: certification tolerance relative to max(1 N, facet offset).
         max_lps: safety cap on the number of LPs.
+        prune_trials: vertices tried for dropping per solve (0: no pruning).
     """
 
-    def __init__(self, rel_tol: float = 1e-7, max_lps: int = 5000) -> None:
+    def __init__(self, rel_tol: float = 1e-7, max_lps: int = 5000,
+                 prune_trials: int = 2) -> None:
+        if prune_trials < 0:
+            raise ValueError(f"prune_trials: expected >= 0, got {prune_trials}")
         self.lp = SupportDaqp()
         self.rel_tol = rel_tol
         self.max_lps = max_lps
+        self.prune_trials = int(prune_trials)
 
     def solve(self, prob: SufProblem, complete: bool = False,
               warm: WarmStart | None = None) -> SufResult:
@@ -127,10 +143,12 @@ class ExactSolver:
         n_act = lp.n_ineq
         shape = (prob.n_lambda, prob.n_rows)
         usable = (warm is not None and warm.shape == shape and warm.directions.shape[0] >= 4
-                  and warm.active.shape == (warm.directions.shape[0], n_act))
+                  and warm.active.shape == (warm.directions.shape[0], n_act)
+                  and warm.worst_active.shape == (n_act,))
         dirs = np.zeros((0, 3))
         acts = np.zeros((0, n_act), dtype=bool)
         pts = np.zeros((0, 3))
+        needed = np.zeros(0, dtype=bool)
         hull = None
         if usable:
             assert warm is not None
@@ -138,6 +156,9 @@ class ExactSolver:
             if batch.status == "infeasible":
                 return _degenerate("exact", t0, lp.lp_count - n0, "infeasible")
             dirs, acts, pts = warm.directions, batch.active, batch.F
+            k = dirs.shape[0]
+            needed = (np.zeros(k, dtype=bool) if warm.needed is None
+                      or warm.needed.shape != (k,) else warm.needed.copy())
             hull = _hull(pts)
         used_warm = hull is not None
         if hull is None:
@@ -147,6 +168,7 @@ class ExactSolver:
             dirs = np.vstack([dirs, _START_DIRECTIONS])
             acts = np.vstack([acts, batch.active])
             pts = np.vstack([pts, batch.F])
+            needed = np.zeros(dirs.shape[0], dtype=bool)
             hull = _hull(pts)
             if hull is None:
                 # All support points are (nearly) coplanar: the RFP has no volume.
@@ -199,6 +221,8 @@ class ExactSolver:
             else:
                 dirs = np.vstack([dirs, n[None, :]])
                 acts = np.vstack([acts, act[None, :]])
+                # The hull grew: a vertex needed before may no longer be.
+                needed = np.zeros(dirs.shape[0], dtype=bool)
                 known = np.vstack([known, n[None, :]])
                 known_act = np.vstack([known_act, act[None, :]])
                 try:
@@ -219,14 +243,43 @@ class ExactSolver:
             suf, status = 0.0, "degenerate"
         polytope = _polytope(hull) if complete else None
         verts = np.sort(hull.vertices)
+        if not complete and status == "optimal" and self.prune_trials:
+            verts = self._prune(hull.points, verts, needed, suf)
         nxt = WarmStart(shape, dirs[verts].copy(), acts[verts].copy(), direction.copy(),
-                        worst_active.copy())
+                        worst_active.copy(), needed[verts].copy())
         hull.close()
         return SufResult(suf, direction, "exact", status, (time.perf_counter() - t0) * 1e3,
                          lp.lp_count - n0, polytope,
                          {"force_bound_N": prob.force_bound_N,
                           "at_force_bound": bool(suf >= prob.force_bound_N * (1 - 1e-9)),
                           "warm": used_warm, "warm_start": nxt})
+
+    def _prune(self, points: FloatArray, verts: npt.NDArray[np.intp],
+               needed: BoolArray, suf: float) -> npt.NDArray[np.intp]:
+        """Drop up to ``prune_trials`` hull vertices the SUF's ball does not need.
+
+        ``needed`` (per point) is updated in place for the vertices that were tried and kept.
+        """
+        cand = verts[~needed[verts]]
+        if cand.size == 0 or verts.size <= 4:
+            return verts
+        order = cand[np.argsort(-np.einsum("ij,ij->i", points[cand], points[cand]))]
+        keep = np.ones(points.shape[0], dtype=bool)
+        floor = suf * (1.0 - 1e-10)
+        for v in order[:self.prune_trials].tolist():
+            keep[v] = False
+            trial = verts[keep[verts]]
+            ok = False
+            if trial.size >= 4:
+                try:
+                    eq = ConvexHull(points[trial]).equations
+                    ok = bool((-eq[:, 3]).min() >= floor)
+                except QhullError:
+                    ok = False
+            if not ok:
+                keep[v] = True
+                needed[v] = True
+        return verts[keep[verts]]
 
 
 def _polytope(hull: ConvexHull) -> Polytope:

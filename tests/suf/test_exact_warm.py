@@ -226,3 +226,24 @@ def test_support_many_matches_single_lps_and_highs(rm):
     assert np.allclose(again.values, batch.values, rtol=1e-7, atol=1e-6)
     with pytest.raises(ValueError, match="active"):
         dl.support(C[0], np.zeros(3, dtype=bool))
+
+
+def test_pruned_warm_start_is_smaller_and_equal(rm):
+    """Pruning drops hull vertices from the warm start; the SUFs stay those of the cold solve."""
+    mon = SufMonitor(rm)
+    b, _ = mon._entry(FEET + PRONGS)
+    q0 = rm.q_on_prongs()
+    pruned, full = ExactSolver(), ExactSolver(prune_trials=0)
+    wp = wf = None
+    for k in range(10):
+        prob = b.build(_wiggle(q0, k))
+        rp = pruned.solve(prob, warm=wp)
+        rf = full.solve(prob, warm=wf)
+        wp, wf = rp.info["warm_start"], rf.info["warm_start"]
+        _assert_same(prob, rp, rf)
+        _assert_same(prob, rf, ExactSolver().solve(prob))
+    assert wp.needed is not None and wp.needed.shape == (wp.directions.shape[0],)
+    assert wp.directions.shape[0] < wf.directions.shape[0]
+    assert rp.lp_count < rf.lp_count
+    with pytest.raises(ValueError, match="prune_trials"):
+        ExactSolver(prune_trials=-1)

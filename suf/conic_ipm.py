@@ -47,7 +47,6 @@ from scipy.linalg import lapack
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
 
-_DEBUG = False
 _SQRT2 = float(np.sqrt(2.0))
 
 STATUSES = ("optimal", "infeasible", "unbounded", "max_iterations", "numerical_error")
@@ -164,7 +163,6 @@ class ConicIPM:
         self.cones = cones
         self.settings = settings or Settings()
         self.normal_builder = normal_builder
-        self.refine = 1
         c = cones
         self.m = c.m
         self.nu = c.degree
@@ -192,6 +190,11 @@ class ConicIPM:
             self._kr_K, self._kr_L = np.broadcast_arrays(kb, lb)
             self._kr_C = 0.5 * self._ps_scale[:, None] * self._ps_scale[None, :]
         self._e = e
+        self._t = t
+        self._hl, self._hq, self._hs = c.nonneg > 0, c.n_soc > 0, c.n_psd > 0
+        self._Iq = np.eye(max(dq - 1, 0))
+        self._sig = np.ones((c.n_psd, ds))
+        self._vcache: dict[int, tuple[FloatArray, FloatArray, FloatArray]] = {}
         self._Kq = np.zeros((c.n_soc, dq, dq))
         self._Ks = np.zeros((c.n_psd, t, t))
         self._Kl = np.zeros(c.nonneg)
@@ -199,10 +202,20 @@ class ConicIPM:
 
     # ----------------------------------------------------------------------------- helpers
 
-    def _blocks(self, v: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    def _views(self, v: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Cone blocks of v (..., m) or (m, r): views (nonneg, soc, psd)."""
+        hit = self._vcache.get(id(v))
+        if hit is not None:
+            return hit
         c = self.cones
-        return (v[:self._i1], v[self._i1:self._i2].reshape(c.n_soc, c.soc_dim),
-                v[self._i2:].reshape(c.n_psd, c.psd_svec))
+        i1, i2 = self._i1, self._i2
+        if v.ndim == 2 and v.shape[0] == self.m:  # (m, r) column layout
+            r = v.shape[1]
+            return (v[:i1], v[i1:i2].reshape(c.n_soc, c.soc_dim, r),
+                    v[i2:].reshape(c.n_psd, self._t, r))
+        lead = v.shape[:-1]
+        return (v[..., :i1], v[..., i1:i2].reshape(*lead, c.n_soc, c.soc_dim),
+                v[..., i2:].reshape(*lead, c.n_psd, self._t))
 
     def _mat(self, u: FloatArray) -> FloatArray:
         """(…, t) svec → (…, d, d) symmetric matrices."""
@@ -214,7 +227,7 @@ class ConicIPM:
 
     def _min_eig(self, v: FloatArray) -> float:
         """Smallest 'eigenvalue' of v over all cones (v ∈ int K iff > 0)."""
-        vl, vq, vs = self._blocks(v)
+        vl, vq, vs = self._views(v)
         out = np.inf
         if vl.size:
             out = min(out, float(vl.min()))
@@ -224,217 +237,287 @@ class ConicIPM:
             out = min(out, float(np.linalg.eigvalsh(self._mat(vs))[:, 0].min()))
         return out
 
-    def _scaling(self, s: FloatArray, z: FloatArray) -> bool:
-        """NT scaling of every cone: fills self._K* (= W⁻ᵀ) and self._lam (= W z = W⁻ᵀ s)."""
-        sl, sq, ss = self._blocks(s)
-        zl, zq, zs = self._blocks(z)
-        lam_l, lam_q, lam_s = self._blocks(self._lam)
-        if sl.size:
-            np.sqrt(zl / sl, out=self._Kl)
-            np.sqrt(sl * zl, out=lam_l)
-        if sq.size:
-            J = self._J
-            ns2 = sq[:, 0] ** 2 - np.einsum("ij,ij->i", sq[:, 1:], sq[:, 1:])
-            nz2 = zq[:, 0] ** 2 - np.einsum("ij,ij->i", zq[:, 1:], zq[:, 1:])
-            if ns2.min() <= 0.0 or nz2.min() <= 0.0:
+    def _scaling(self, v: FloatArray, KU: FloatArray) -> bool:
+        """NT scaling from v = (s, z) (2, m): fills self._K* (= W⁻ᵀ) and self._lam.
+
+        KU (m, 3) holds (b, rz, s) on entry and (W⁻ᵀb, W⁻ᵀrz, W⁻ᵀs) on exit.
+        """
+        vl, vq, vs = self._views(v)
+        Ul, Uq, Us = self._views(KU)
+        lam_l, lam_q, lam_s = self._views(self._lam)
+        if self._hl:
+            sl, zl = vl[0], vl[1]
+            if sl.min() <= 0.0 or zl.min() <= 0.0:
                 return False
-            ns, nz = np.sqrt(ns2), np.sqrt(nz2)
-            sb = sq / ns[:, None]
-            zb = zq / nz[:, None]
-            gam = np.sqrt(0.5 * (1.0 + np.einsum("ij,ij->i", sb, zb)))
-            wb = (sb + zb * J) / (2.0 * gam)[:, None]
-            eta = np.sqrt(ns / nz)
+            np.sqrt(zl / sl, out=self._Kl)
+            Ul *= self._Kl[:, None]
+            lam_l[:] = Ul[:, 2]
+        if self._hq:
+            n2 = vq[..., 0] ** 2 - (vq[..., 1:] ** 2).sum(-1)
+            if n2.min() <= 0.0:
+                return False
+            nr = np.sqrt(n2)
+            vb = vq / nr[..., None]
+            sb, zb = vb[0], vb[1]
+            gam = np.sqrt(0.5 + 0.5 * (sb * zb).sum(-1))
+            wb = (sb + zb * self._J) / (2.0 * gam)[:, None]
             w0, w1 = wb[:, 0], wb[:, 1:]
             K = self._Kq
-            # W⁻¹ = (1/η) [[w0, −w1ᵀ], [−w1, I + w1 w1ᵀ / (1 + w0)]]
-            K[:, 1:, 1:] = w1[:, :, None] * (w1 / (1.0 + w0)[:, None])[:, None, :]
-            K[:, 1:, 1:] += np.eye(self.cones.soc_dim - 1)
+            # W⁻¹ = (1/η) [[w0, −w1ᵀ], [−w1, I + w1 w1ᵀ / (1 + w0)]],  η = (ns/nz)^{1/2}
+            np.multiply(w1[:, :, None], (w1 / (1.0 + w0)[:, None])[:, None, :],
+                        out=K[:, 1:, 1:])
+            K[:, 1:, 1:] += self._Iq
             K[:, 0, 0] = w0
             K[:, 0, 1:] = -w1
             K[:, 1:, 0] = -w1
-            K /= eta[:, None, None]
-            lam_q[:] = np.einsum("pij,pj->pi", K, sq)
-        if ss.size:
+            K *= np.sqrt(nr[1] / nr[0])[:, None, None]
+            Uq[:] = K @ Uq
+            lam_q[:] = Uq[:, :, 2]
+        if self._hs:
             try:
-                L = np.linalg.cholesky(self._mat(ss))
-                L2 = np.linalg.cholesky(self._mat(zs))
+                L = np.linalg.cholesky(self._mat(vs))
             except np.linalg.LinAlgError:
                 return False
-            U, sig, Vt = np.linalg.svd(np.swapaxes(L2, 1, 2) @ L)
+            L1, L2t = L[0], np.swapaxes(L[1], 1, 2)
+            U, sig, _ = np.linalg.svd(L2t @ L1)
             isq = 1.0 / np.sqrt(sig)
-            # R = L V Σ^{-1/2}, R⁻¹ = Σ^{-1/2} Uᵀ L2ᵀ; W⁻ᵀ(X) = R⁻¹ X R⁻ᵀ
-            Ri = (isq[:, :, None] * np.swapaxes(U, 1, 2)) @ np.swapaxes(L2, 1, 2)
-            self._Ks[:] = (Ri[:, self._kr_I, self._kr_K] * Ri[:, self._kr_J, self._kr_L]
-                           + Ri[:, self._kr_I, self._kr_L] * Ri[:, self._kr_J, self._kr_K]
-                           ) * self._kr_C
+            # R⁻¹ = Σ^{-1/2} Uᵀ L2ᵀ (R = L1 V Σ^{-1/2}); W⁻ᵀ(X) = R⁻¹ X R⁻ᵀ; λ = svec(Σ)
+            Ri = (isq[:, :, None] * np.swapaxes(U, 1, 2)) @ L2t
+            a, bb = Ri[:, self._kr_I, self._kr_K], Ri[:, self._kr_J, self._kr_L]
+            a2, b2 = Ri[:, self._kr_I, self._kr_L], Ri[:, self._kr_J, self._kr_K]
+            np.multiply(a * bb + a2 * b2, self._kr_C, out=self._Ks)
+            Us[:] = self._Ks @ Us
             lam_s[:] = 0.0
             lam_s[:, self._ps_diag] = sig
             self._sig = sig
         return True
 
-    def _apply_K(self, u: FloatArray, out: FloatArray, transpose: bool = False) -> FloatArray:
-        """out = W⁻ᵀ u (or W⁻¹ u with transpose=True), cone by cone."""
-        ul, uq, us = self._blocks(u)
-        ol, oq, os_ = self._blocks(out)
-        if ul.size:
-            np.multiply(ul, self._Kl, out=ol)
-        if uq.size:
-            oq[:] = np.einsum("pji,pj->pi" if transpose else "pij,pj->pi", self._Kq, uq)
-        if us.size:
-            os_[:] = np.einsum("pji,pj->pi" if transpose else "pij,pj->pi", self._Ks, us)
+    def _apply_KT(self, q: FloatArray) -> FloatArray:
+        """W⁻¹ q for q (m,), cone by cone."""
+        out = np.empty((self.m, 1))
+        ql, qq, qs = self._views(q[:, None])
+        ol, oq, os_ = self._views(out)
+        if self._hl:
+            np.multiply(ql, self._Kl[:, None], out=ol)
+        if self._hq:
+            np.matmul(self._Kq, qq, out=oq)  # SOC: W⁻¹ is symmetric
+        if self._hs:
+            np.matmul(np.swapaxes(self._Ks, 1, 2), qs, out=os_)
+        return out[:, 0]
+
+    def _lam_sq(self) -> FloatArray:
+        """λ ∘ λ."""
+        out = np.empty(self.m)
+        ll, lq, _ = self._views(self._lam)
+        ol, oq, os_ = self._views(out)
+        if self._hl:
+            np.multiply(ll, ll, out=ol)
+        if self._hq:
+            oq[:, 0] = (lq * lq).sum(-1)
+            np.multiply(lq[:, 1:], 2.0 * lq[:, :1], out=oq[:, 1:])
+        if self._hs:
+            os_[:] = 0.0
+            os_[:, self._ps_diag] = self._sig ** 2
         return out
 
     def _jordan(self, u: FloatArray, v: FloatArray) -> FloatArray:
-        """u ∘ v (Jordan product of K, cone by cone)."""
+        """The Jordan product u ∘ v of K, cone by cone."""
         out = np.empty(self.m)
-        ul, uq, us = self._blocks(u)
-        vl, vq, vs = self._blocks(v)
-        ol, oq, os_ = self._blocks(out)
-        if ul.size:
+        ul, uq, us = self._views(u)
+        vl, vq, vs = self._views(v)
+        ol, oq, os_ = self._views(out)
+        if self._hl:
             np.multiply(ul, vl, out=ol)
-        if uq.size:
-            oq[:, 0] = np.einsum("ij,ij->i", uq, vq)
+        if self._hq:
+            oq[:, 0] = (uq * vq).sum(-1)
             oq[:, 1:] = uq[:, :1] * vq[:, 1:] + vq[:, :1] * uq[:, 1:]
-        if us.size:
-            U, V = self._mat(us), self._mat(vs)
-            UV = U @ V
-            os_[:] = self._svec(0.5 * (UV + np.swapaxes(UV, 1, 2)))
+        if self._hs:
+            UV = self._mat(us) @ self._mat(vs)
+            os_[:] = self._svec(UV + np.swapaxes(UV, 1, 2)) * 0.5
         return out
 
     def _lam_solve(self, d: FloatArray) -> FloatArray:
-        """λ \\ d: the u with λ ∘ u = d."""
+        """The u with λ ∘ u = d (written λ / d)."""
         out = np.empty(self.m)
-        ll, lq, ls = self._blocks(self._lam)
-        dl, dq, ds = self._blocks(d)
-        ol, oq, os_ = self._blocks(out)
-        if dl.size:
+        ll, lq, _ = self._views(self._lam)
+        dl, dq, ds = self._views(d)
+        ol, oq, os_ = self._views(out)
+        if self._hl:
             np.divide(dl, ll, out=ol)
-        if dq.size:
+        if self._hq:
             l0, l1 = lq[:, 0], lq[:, 1:]
-            den = l0 * l0 - np.einsum("ij,ij->i", l1, l1)
-            u0 = (l0 * dq[:, 0] - np.einsum("ij,ij->i", l1, dq[:, 1:])) / den
+            u0 = (l0 * dq[:, 0] - (l1 * dq[:, 1:]).sum(-1)) / self._lq_n2
             oq[:, 0] = u0
-            oq[:, 1:] = (dq[:, 1:] - u0[:, None] * l1) / l0[:, None]
-        if ds.size:
-            sig = self._sig
-            os_[:] = ds * (2.0 / (sig[:, self._ps_rows] + sig[:, self._ps_cols]))
+            np.divide(dq[:, 1:] - u0[:, None] * l1, l0[:, None], out=oq[:, 1:])
+        if self._hs:
+            np.multiply(ds, self._ps_linv, out=os_)
         return out
+
+    def _prepare_lam(self) -> None:
+        """Per-iteration quantities of λ used by the step length and by λ ∘ u = d."""
+        if self._hq:
+            lq = self._views(self._lam)[1]
+            self._lq_n2 = lq[:, 0] ** 2 - (lq[:, 1:] ** 2).sum(-1)
+            nl = np.sqrt(self._lq_n2)
+            self._lq_nl = nl
+            self._lq_bar = lq / nl[:, None]
+        if self._hs:
+            sig = self._sig
+            self._ps_linv = 2.0 / (sig[:, self._ps_rows] + sig[:, self._ps_cols])
+            isq = 1.0 / np.sqrt(sig)
+            self._ps_isq2 = isq[:, :, None] * isq[:, None, :]
 
     def _max_step(self, dsz: FloatArray) -> float:
         """Largest α with λ + α Δ ∈ K for both rows of dsz (2, m) (scaled directions)."""
-        ll, lq, ls = self._blocks(self._lam)
-        c = self.cones
-        worst = 0.0  # max over cones of −(smallest eigenvalue of λ^{-1/2}-scaled Δ)
-        if ll.size:
-            worst = max(worst, float((-dsz[:, :self._i1] / ll).max()))
-        if lq.size:
-            dq = dsz[:, self._i1:self._i2].reshape(2, c.n_soc, c.soc_dim)
-            nl = np.sqrt(lq[:, 0] ** 2 - np.einsum("ij,ij->i", lq[:, 1:], lq[:, 1:]))
-            lb = lq / nl[:, None]
+        worst = 0.0  # max over cones of −(smallest eigenvalue of the λ-relative Δ)
+        dl, dq, ds = self._views(dsz)
+        if self._hl:
+            worst = max(worst, float((-dl / self._views(self._lam)[0]).max(initial=0.0)))
+        if self._hq:
+            # Lorentz boost taking λ̄ = λ/‖λ‖_J to e, applied to Δ/‖λ‖_J
+            lb, nl = self._lq_bar, self._lq_nl
             b0, b1 = lb[:, 0], lb[:, 1:]
-            t1 = np.einsum("pj,kpj->kp", b1, dq[:, :, 1:])
-            v0 = (b0 * dq[:, :, 0] - t1) / nl
-            v1 = dq[:, :, 1:] + b1 * (t1 / (1.0 + b0) - dq[:, :, 0])[:, :, None]
-            worst = max(worst, float((np.linalg.norm(v1, axis=2) / nl - v0).max()))
-        if ls.size:
-            ds_ = dsz[:, self._i2:].reshape(2, c.n_psd, c.psd_svec)
-            isq = 1.0 / np.sqrt(self._sig)
-            M = self._mat(ds_) * (isq[:, :, None] * isq[:, None, :])
+            t1 = (b1 * dq[..., 1:]).sum(-1)
+            v0 = b0 * dq[..., 0] - t1
+            v1 = dq[..., 1:] + b1 * (t1 / (1.0 + b0) - dq[..., 0])[..., None]
+            worst = max(worst, float(((np.sqrt((v1 * v1).sum(-1)) - v0) / nl).max(initial=0.0)))
+        if self._hs:
+            M = self._mat(ds) * self._ps_isq2
             worst = max(worst, float(-np.linalg.eigvalsh(M)[..., 0].min()))
         return np.inf if worst <= 0.0 else 1.0 / worst
 
     def _normal(self, A: FloatArray, B: FloatArray) -> FloatArray:
         """B = W⁻ᵀ A (block by block) and the normal matrix H = BᵀB (or the builder's)."""
-        c = self.cones
-        i1, i2 = self._i1, self._i2
-        if i1:
-            np.multiply(A[:i1], self._Kl[:, None], out=B[:i1])
-        if c.n_soc:
-            np.matmul(self._Kq, A[i1:i2].reshape(c.n_soc, c.soc_dim, self.n),
-                      out=B[i1:i2].reshape(c.n_soc, c.soc_dim, self.n))
-        if c.n_psd:
-            np.matmul(self._Ks, A[i2:].reshape(c.n_psd, c.psd_svec, self.n),
-                      out=B[i2:].reshape(c.n_psd, c.psd_svec, self.n))
+        Al, Aq, As = self._views(A)
+        Bl, Bq, Bs = self._views(B)
+        if self._hl:
+            np.multiply(Al, self._Kl[:, None], out=Bl)
+        if self._hq:
+            np.matmul(self._Kq, Aq, out=Bq)
+        if self._hs:
+            np.matmul(self._Ks, As, out=Bs)
         if self.normal_builder is not None:
             return self.normal_builder(self._Kl, self._Kq, self._Ks)
         return B.T @ B
 
+    def _ksolve(self, F: FloatArray, B: FloatArray, Px: FloatArray, Pzt: FloatArray,
+                refine: bool) -> tuple[FloatArray, FloatArray]:
+        """Solve ``Aᵀz = px, Ax − (WᵀW) z = p_z`` for the columns of Px, Pzt = W⁻ᵀ p_z.
+
+        Returns (X, Q) with Q = W z (so z = W⁻¹ Q and Aᵀz = BᵀQ). ``refine``: one step of
+        iterative refinement on ``Aᵀz = px`` (the normal equations lose accuracy there as
+        the scaling becomes ill-conditioned).
+        """
+        X = lapack.dpotrs(F, Px + B.T @ Pzt, lower=0)[0]
+        Q = B @ X - Pzt
+        if refine:
+            dX = lapack.dpotrs(F, Px - B.T @ Q, lower=0)[0]
+            X += dX
+            Q += B @ dX
+        return X, Q
+
     # ------------------------------------------------------------------------------ solve
 
     def solve(self, c: FloatArray, A: FloatArray, b: FloatArray) -> Solution:
-        """Solve ``min cᵀx s.t. Ax + s = b, s ∈ K`` (A dense (m, n), C-contiguous)."""
+        """Solve ``min cᵀx s.t. Ax + s = b, s ∈ K`` (A dense (m, n))."""
         n, m = self.n, self.m
         if A.shape != (m, n) or b.shape != (m,) or c.shape != (n,):
             raise ValueError(f"A, b, c: expected shapes ({m}, {n}), ({m},), ({n},), got "
                              f"{A.shape}, {b.shape}, {c.shape}")
-        st = self.settings
         A = np.ascontiguousarray(A, dtype=float)
+        b = np.ascontiguousarray(b, dtype=float)
+        c = np.ascontiguousarray(c, dtype=float)
         e = self._e
-        nu = self.nu
-        # Initial point (as ECOS): x = argmin ‖Ax − b‖, s = b − Ax, z = −A(AᵀA)⁻¹c, shifted.
+        # Initial point (as ECOS): x = argmin ‖Ax − b‖, s = b − Ax, z = −A(AᵀA)⁻¹c, shifted
+        # into the cone interior.
         H0 = A.T @ A
-        reg = 1e-12 * max(1.0, float(np.abs(np.diag(H0)).max()))
-        H0[np.diag_indices(n)] += reg
+        H0[np.diag_indices(n)] += 1e-12 * max(1.0, float(np.abs(np.diag(H0)).max(initial=0.0)))
         F0, info = lapack.dpotrf(H0, lower=0, clean=0)
         if info != 0:
             return self._fail("numerical_error", 0)
-        x = lapack.dpotrs(F0, A.T @ b, lower=0)[0]
-        s = b - A @ x
-        z = -(A @ lapack.dpotrs(F0, c, lower=0)[0])
-        for v in (s, z):
-            a = self._min_eig(v)
-            if a <= 0.0 or not np.isfinite(a):
-                v += (1.0 - min(a, 0.0)) * e if np.isfinite(a) else e
-        tau = kappa = 1.0
-        self._c_b = (c, b)
-        self._A = A
+        X0 = lapack.dpotrs(F0, np.column_stack([A.T @ b, c]), lower=0)[0]
+        x = X0[:, 0].copy()
+        v = np.empty((2, m))
+        s, z = v[0], v[1]
+        s[:] = b - A @ x
+        z[:] = -(A @ X0[:, 1])
+        for w in (s, z):
+            a = self._min_eig(w)
+            if not np.isfinite(a):
+                w[:] = e
+            elif a <= 0.0:
+                w += (1.0 - a) * e
         B = np.empty((m, n))
+        KU = np.empty((m, 3))
+        dsz = np.empty((2, m))
+        # views of the arrays that live through the whole solve (ids stay unique meanwhile)
+        self._vcache = {}
+        self._vcache = {id(a): self._views(a) for a in (v, B, KU, dsz, A, self._lam)}
+        try:
+            return self._loop(A, b, c, x, v, B, KU, dsz)
+        finally:
+            self._vcache = {}
+
+    def _loop(self, A: FloatArray, b: FloatArray, c: FloatArray, x: FloatArray,
+              v: FloatArray, B: FloatArray, KU: FloatArray, dsz: FloatArray) -> Solution:
+        """The interior-point iterations from the initial point (x, v = (s, z))."""
+        st = self.settings
+        n = self.n
+        e = self._e
+        nu = self.nu
+        s, z = v[0], v[1]
+        tau = kappa = 1.0
         nb = float(np.abs(b).max(initial=0.0))
         nc = float(np.abs(c).max(initial=0.0))
         frac = st.step_fraction
+        mu0 = np.inf
         it = 0
         while True:
             # residuals and termination
-            Atz = A.T @ z
             Ax = A @ x
-            rx = -Atz - c * tau
             rz = s + Ax - b * tau
             cx = float(c @ x)
             bz = float(b @ z)
             rt = kappa + cx + bz
-            sz = float(s @ z)
-            mu = (sz + tau * kappa) / (nu + 1)
+            mu = (float(s @ z) + tau * kappa) / (nu + 1)
             if not (np.isfinite(mu) and np.isfinite(rt)):
                 return self._fail("numerical_error", it)
-            nx = float(np.abs(x).max(initial=0.0)) / tau
-            ns = float(np.abs(s).max(initial=0.0)) / tau
-            nz = float(np.abs(z).max(initial=0.0)) / tau
-            pres = float(np.abs(rz).max(initial=0.0)) / tau
-            dres = float(np.abs(rx).max(initial=0.0)) / tau
+            mu0 = min(mu0, mu) if it == 0 else mu0
+            Atz = A.T @ z
+            rx = -Atz - c * tau
             pcost, dcost = cx / tau, -bz / tau
             gap = abs(pcost - dcost)
-            if _DEBUG:
-                print(it, f'p {pres:.1e} d {dres:.1e} gap {gap:.1e} mu {mu:.1e} tau {tau:.1e} k {kappa:.1e} pc {pcost:.9g}')
-            if (pres <= st.tol_feas * max(1.0, nb + nx + ns)
-                    and dres <= st.tol_feas * max(1.0, nc + nx + nz)
-                    and (gap <= st.tol_gap_abs
-                         or gap <= st.tol_gap_rel * min(abs(pcost), abs(dcost)))):
-                return Solution("optimal", x / tau, s / tau, z / tau, pcost, it)
-            zn = float(np.abs(z).max(initial=0.0))
-            if bz < 0.0 and zn > 0.0 and -bz / zn > st.tol_infeas \
-                    and float(np.abs(Atz).max(initial=0.0)) <= st.tol_infeas * -bz:
-                return Solution("infeasible", x / zn, s / zn, z / zn, np.nan, it)
-            xn = float(np.abs(x).max(initial=0.0))
-            if cx < 0.0 and xn > 0.0 and -cx / xn > st.tol_infeas \
-                    and float(np.abs(Ax + s).max(initial=0.0)) <= st.tol_infeas * -cx:
-                return Solution("unbounded", x / xn, s / xn, z / xn, np.nan, it)
+            if gap <= st.tol_gap_abs or gap <= st.tol_gap_rel * min(abs(pcost), abs(dcost)):
+                nx = float(np.abs(x).max(initial=0.0)) / tau
+                pres = float(np.abs(rz).max(initial=0.0)) / tau
+                dres = float(np.abs(rx).max(initial=0.0)) / tau
+                ns = float(np.abs(s).max(initial=0.0)) / tau
+                nz = float(np.abs(z).max(initial=0.0)) / tau
+                if (pres <= st.tol_feas * max(1.0, nb + nx + ns)
+                        and dres <= st.tol_feas * max(1.0, nc + nx + nz)):
+                    return Solution("optimal", x / tau, s / tau, z / tau, pcost, it)
+            if kappa >= tau * 1e-3:
+                zn = float(np.abs(z).max(initial=0.0))
+                if bz < 0.0 and zn > 0.0 and -bz / zn > st.tol_infeas \
+                        and float(np.abs(Atz).max(initial=0.0)) <= st.tol_infeas * -bz:
+                    return Solution("infeasible", x / zn, s / zn, z / zn, np.nan, it)
+                xn = float(np.abs(x).max(initial=0.0))
+                if cx < 0.0 and xn > 0.0 and -cx / xn > st.tol_infeas \
+                        and float(np.abs(Ax + s).max(initial=0.0)) <= st.tol_infeas * -cx:
+                    return Solution("unbounded", x / xn, s / xn, z / xn, np.nan, it)
             if it >= st.max_iter:
                 return Solution("max_iterations", x / tau, s / tau, z / tau, pcost, it)
             it += 1
+            refine = mu < 1e-5 * mu0
             # scaling, normal matrix, factorisation
-            if not self._scaling(s, z):
+            KU[:, 0] = b
+            KU[:, 1] = rz
+            KU[:, 2] = s
+            if not self._scaling(v, KU):
                 return self._fail("numerical_error", it)
+            self._prepare_lam()
             lam = self._lam
+            bt, Krz = KU[:, 0], KU[:, 1]
             H = self._normal(A, B)
             F, info = lapack.dpotrf(H, lower=0, clean=0)
             if info != 0:
@@ -442,27 +525,30 @@ class ConicIPM:
                 F, info = lapack.dpotrf(H, lower=0, clean=0)
                 if info != 0:
                     return self._fail("numerical_error", it)
-            # constant system K [x2; z2] = [−c; b]
-            bt = self._apply_K(b, np.empty(m))
-            x2, q2, z2 = self._ksolve(F, A, B, -c, bt)
-            den0 = float(c @ x2 + b @ z2)
-            Krz = self._apply_K(rz, np.empty(m))
-            # predictor (σ = 0): λ \ (λ∘λ) = λ, d_κ = τκ
-            dx, q, dz, dtau = self._newton(F, B, rx, lam - Krz, -rt + kappa,
-                                           x2, q2, z2, den0, tau, kappa)
-            dsz = np.empty((2, m))
+            # constant system K [x2; z2] = [−c; b] and the predictor (σ = 0) together:
+            # λ \ (λ∘λ) = λ, d_κ = τκ.
+            X, Q = self._ksolve(F, B, np.column_stack([-c, rx]),
+                                np.column_stack([bt, lam - Krz]), refine)
+            x2, q2 = X[:, 0], Q[:, 0]
+            den = float(c @ x2 + bt @ q2) - kappa / tau
+            dtau = (-rt + kappa - float(c @ X[:, 1]) - float(bt @ Q[:, 1])) / den
+            q = Q[:, 1] + dtau * q2
             np.subtract(-lam, q, out=dsz[0])
             dsz[1] = q
             dkappa = -kappa - kappa * dtau / tau
             a_aff = min(1.0, self._max_step(dsz), _ratio(tau, dtau), _ratio(kappa, dkappa))
             sigma = (1.0 - a_aff) ** 3
             # corrector
-            ds_vec = self._jordan(lam, lam) + self._jordan(dsz[0], dsz[1]) - sigma * mu * e
+            dvec = self._lam_sq() + self._jordan(dsz[0], dsz[1])
+            dvec -= (sigma * mu) * e
             dk = tau * kappa + dtau * dkappa - sigma * mu
-            w = self._lam_solve(ds_vec)
+            w = self._lam_solve(dvec)
             g = 1.0 - sigma
-            dx, q, dz, dtau = self._newton(F, B, g * rx, w - g * Krz, -g * rt + dk / tau,
-                                           x2, q2, z2, den0, tau, kappa)
+            X, Q = self._ksolve(F, B, (g * rx)[:, None], (w - g * Krz)[:, None], refine)
+            x1, q1 = X[:, 0], Q[:, 0]
+            dtau = (-g * rt + dk / tau - float(c @ x1) - float(bt @ q1)) / den
+            dx = x1 + dtau * x2
+            q = q1 + dtau * q2
             np.subtract(-w, q, out=dsz[0])
             dsz[1] = q
             dkappa = (-dk - kappa * dtau) / tau
@@ -470,41 +556,13 @@ class ConicIPM:
                                         _ratio(kappa, dkappa)))
             if not alpha > 1e-12:
                 return self._fail("numerical_error", it)
-            ds = -g * rz - A @ dx + b * dtau
+            dz = self._apply_KT(q)
+            ds = b * dtau - g * rz - A @ dx
             x += alpha * dx
             s += alpha * ds
             z += alpha * dz
             tau += alpha * dtau
             kappa += alpha * dkappa
-
-    def _newton(self, F: FloatArray, B: FloatArray, px: FloatArray, pzt: FloatArray,
-                pt: float, x2: FloatArray, q2: FloatArray, z2: FloatArray, den0: float,
-                tau: float, kappa: float
-                ) -> tuple[FloatArray, FloatArray, FloatArray, float]:
-        """Solve the reduced Newton system; returns (dx, W dz, dz, dτ)."""
-        x1, q1, z1 = self._ksolve(F, self._A, B, px, pzt)
-        cb = self._c_b
-        dtau = (pt - float(cb[0] @ x1) - float(cb[1] @ z1)) / (den0 - kappa / tau)
-        return x1 + dtau * x2, q1 + dtau * q2, z1 + dtau * z2, dtau
-
-    def _ksolve(self, F: FloatArray, A: FloatArray, B: FloatArray, px: FloatArray,
-                pzt: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Solve Aᵀz = px, Ax − (WᵀW) z = p_z given pzt = W⁻ᵀ p_z; returns (x, W z, z).
-
-        One step of iterative refinement on the dual equation ``Aᵀz = px`` (the normal
-        equations lose accuracy there as the scaling becomes ill-conditioned).
-        """
-        x = lapack.dpotrs(F, px + B.T @ pzt, lower=0)[0]
-        q = B @ x - pzt
-        z = self._apply_K(q, np.empty(self.m), transpose=True)
-        for _ in range(self.refine):
-            r = px - A.T @ z
-            dx = lapack.dpotrs(F, r, lower=0)[0]
-            dq = B @ dx
-            x += dx
-            q += dq
-            z += self._apply_K(dq, np.empty(self.m), transpose=True)
-        return x, q, z
 
     def _fail(self, status: str, it: int) -> Solution:
         nan = np.full(self.n, np.nan)

@@ -14,8 +14,11 @@ The disturbance ball is ``F = ρ u``, ``‖u‖ ≤ 1``.
   ``Q_i = Σ_l a_zil W_l``, row ``i`` holds for every ``‖u‖ ≤ 1`` iff (S-lemma, exact here) some
   ``ξ_i ≥ 0`` makes ``[[b_i − a_zi·z0 − ξ_i, −c_iᵀ/2], [−c_i/2, ξ_i I − Q_i]] ⪰ 0``.
 
-Both are conservative: affine ≤ quadratic ≤ exact. Solved with Clarabel (sparse CSC data,
-pattern built once per problem size, values filled with numpy).
+Both are conservative: affine ≤ quadratic ≤ exact. Backends: ``"ipm"`` (default,
+:mod:`suf.conic_ipm`, a dense interior-point solver in numpy on the same data; any answer
+other than optimal / infeasible / unbounded is re-solved with Clarabel and counted in
+``info["fallbacks"]``) or ``"clarabel"`` (sparse CSC data, pattern built once per problem
+size, values filled with numpy). Both stop at the same tolerances (1e-9 gap and feasibility).
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ import numpy as np
 import numpy.typing as npt
 import scipy.sparse as sp
 
+from suf.conic_ipm import Cones, ConicIPM
 from suf.errors import SolverError
 from suf.problem import SufProblem
 from suf.result import SufResult
@@ -94,6 +98,20 @@ def _settings() -> clarabel.DefaultSettings:
     return st
 
 
+BACKENDS = ("ipm", "clarabel")
+
+
+@dataclass
+class _Sol:
+    """One conic solve, whatever the backend: status, primal x, dual z (Clarabel layout)."""
+
+    status: str
+    x: FloatArray
+    z: FloatArray
+    iterations: int
+    raw_status: str
+
+
 def _status(sol: clarabel.DefaultSolution) -> str:
     s = str(sol.status)
     if s in ("Solved", "AlmostSolved"):
@@ -120,14 +138,25 @@ class _ConicBase:
     Args:
         min_working_rows: smallest working set; the default is max(24, 2 k + 4) rows, k the
             null-space dimension. ``0`` disables the working set (all rows at once).
+        backend: ``"ipm"`` (:mod:`suf.conic_ipm`, Clarabel as the fallback) or
+            ``"clarabel"``.
     """
 
     method = ""
 
-    def __init__(self, min_working_rows: int = 24) -> None:
+    def __init__(self, min_working_rows: int = 24, backend: str = "ipm") -> None:
+        if backend not in BACKENDS:
+            raise ValueError(f"backend: expected one of {', '.join(BACKENDS)}, got "
+                             f"{backend!r}")
+        self.backend = backend
         self.settings = _settings()
         self.min_working_rows = int(min_working_rows)
         self._solvers: dict[tuple[int, int], clarabel.DefaultSolver] = {}
+        self._ipms: dict[tuple[int, int], ConicIPM] = {}
+        self.fallbacks = 0
+
+    def _cones(self, p: int) -> Cones:
+        raise NotImplementedError
 
     def _assemble(self, rows: RobustRows, bound: float
                   ) -> tuple[sp.csc_matrix, FloatArray, list[object], int]:
@@ -136,9 +165,26 @@ class _ConicBase:
     def _violated(self, rows: RobustRows, x: FloatArray) -> npt.NDArray[np.bool_]:
         raise NotImplementedError
 
-    def _solve_rows(self, rows: RobustRows, bound: float) -> clarabel.DefaultSolution:
+    def _solve_rows(self, rows: RobustRows, bound: float) -> _Sol:
         A, b, cones, n = self._assemble(rows, bound)
         key = (rows.b.shape[0], rows.a_z.shape[1])
+        if self.backend == "ipm":
+            ipm = self._ipms.get(key)
+            if ipm is None:
+                ipm = ConicIPM(n, self._cones(rows.b.shape[0]))
+                self._ipms[key] = ipm
+            q = np.zeros(n)
+            q[0] = -1.0
+            r = ipm.solve(q, A.toarray(), b)
+            if r.status in ("optimal", "infeasible", "unbounded"):
+                return _Sol(r.status, r.x, r.z, r.iterations, f"ipm:{r.status}")
+            self.fallbacks += 1
+        sol = self._clarabel(A, b, cones, n, key)
+        return _Sol(_status(sol), np.asarray(sol.x), np.asarray(sol.z), int(sol.iterations),
+                    str(sol.status))
+
+    def _clarabel(self, A: sp.csc_matrix, b: FloatArray, cones: list[object], n: int,
+                  key: tuple[int, int]) -> clarabel.DefaultSolution:
         solver = self._solvers.get(key)
         if solver is not None:
             try:
@@ -166,31 +212,33 @@ class _ConicBase:
         work = np.sort(np.argsort(rows.b, kind="stable")[:n_work])
         iterations = 0
         rounds = 0
+        fallbacks0 = self.fallbacks
         while True:
             sub = RobustRows(rows.a_F[work], rows.a_z[work], rows.b[work], True)
             sol = self._solve_rows(sub, prob.force_bound_N)
             rounds += 1
-            iterations += int(sol.iterations)
-            status = _status(sol)
+            iterations += sol.iterations
+            status = sol.status
             if status != "optimal" or work.size == p:
                 break
             out = np.ones(p, dtype=bool)
             out[work] = False
-            bad = np.flatnonzero(out & self._violated(rows, np.asarray(sol.x)))
+            bad = np.flatnonzero(out & self._violated(rows, sol.x))
             if bad.size == 0:
                 break
             work = np.sort(np.concatenate([work, bad]))
-        info = {"iterations": iterations, "clarabel_status": str(sol.status),
+        info = {"iterations": iterations, "solver_status": sol.raw_status,
+                "backend": self.backend, "fallbacks": self.fallbacks - fallbacks0,
                 "rounds": rounds, "working_rows": int(work.size), "rows": p}
         if status == "infeasible":
             return SufResult(0.0, np.array([0.0, 0.0, -1.0]), self.method, "infeasible",
                              (time.perf_counter() - t0) * 1e3, info=info)
         if status == "unbounded":
-            raise SolverError("Clarabel: the SUF program is unbounded (ρ is capped, so this "
+            raise SolverError(f"{self.backend}: the SUF program is unbounded (ρ is capped, so this "
                               "indicates a modelling error)")
-        x = np.asarray(sol.x)
+        x = sol.x
         rho = max(0.0, float(x[0]))
-        direction = self._worst_direction(sub, x, np.asarray(sol.z))
+        direction = self._worst_direction(sub, x, sol.z)
         return SufResult(rho, direction, self.method, "optimal" if rho > 0 else "degenerate",
                          (time.perf_counter() - t0) * 1e3, info=info)
 
@@ -206,6 +254,9 @@ class AffineSolver(_ConicBase):
     """Affine control law SOCP (Sec. IV): variables (ρ, z0, Ṽ)."""
 
     method = "affine"
+
+    def _cones(self, p: int) -> Cones:
+        return Cones(nonneg=2, soc_dim=4, n_soc=p)
 
     def _assemble(self, rows: RobustRows, bound: float
                   ) -> tuple[sp.csc_matrix, FloatArray, list[object], int]:
@@ -268,6 +319,9 @@ class QuadraticSolver(_ConicBase):
     """Quadratic control law SDP (appendix): variables (ρ, z0, Ṽ, W, ξ), one 4×4 LMI per row."""
 
     method = "quadratic"
+
+    def _cones(self, p: int) -> Cones:
+        return Cones(nonneg=2 + p, psd_dim=4, n_psd=p)
 
     def _assemble(self, rows: RobustRows, bound: float
                   ) -> tuple[sp.csc_matrix, FloatArray, list[object], int]:

@@ -43,6 +43,9 @@ CERT_TOL = 1e-9
 #: (DAQP's defaults: 1e-6 and 1e-12); measured to pass where the default answer did not.
 _RETRY_PRIMAL_TOL = 1e-9
 _RETRY_DUAL_TOL = 1e-14
+#: Iteration cap of that retry: most need < 30 iterations (≈ 10 µs), a few need hundreds
+#: (≈ 0.5 ms); past the cap HiGHS (≈ 0.25 ms) answers instead.
+_RETRY_ITER_LIMIT = 150
 
 _EQ = 5        # DAQP sense: equality
 _ACTIVE = 1    # DAQP sense: inequality in the initial working set
@@ -360,7 +363,8 @@ class SupportDaqp:
         """
         self.retries += 1
         x, _, flag, info = daqp.solve(self._H, cost, self._A, self._bu, self._bl, self._sense,
-                                      primal_tol=_RETRY_PRIMAL_TOL, dual_tol=_RETRY_DUAL_TOL)
+                                      primal_tol=_RETRY_PRIMAL_TOL, dual_tol=_RETRY_DUAL_TOL,
+                                      iter_limit=_RETRY_ITER_LIMIT)
         if flag != 1:
             return None
         y = np.asarray(info["lam"])

@@ -26,9 +26,10 @@ Warm start across ticks (exact method, see :mod:`suf.exact`): each tick's
 active set) starts the next tick's solve when the contact set is the same as at the previous
 tick and no component of ``q`` moved by more than ``warm_max_jump``; otherwise (first tick,
 a contact made or broken, a jump) the tick is solved cold. The answer is certified the same
-way either way. Torso push on ANYmal B, 4 feet (+ 2 prongs): ≈ 21-24 LPs per tick either way,
-but warm-started LPs take a few DAQP iterations instead of 30-60 and are certified in one
-batch (``tools/bench_suf_monitor.py``).
+way either way. Torso push on ANYmal B (``tools/bench_suf_monitor.py``): cold 17-24 LPs per
+tick of 30-60 DAQP iterations each; warm ≈ 10-13 LPs (the pruned hull directions, then
+usually one certifying LP) of about 10 iterations, the first batch certified at once:
+≈ 0.6-0.85 ms per tick instead of 1.5-2.7 ms (median, idle machine).
 """
 
 from __future__ import annotations

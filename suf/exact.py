@@ -23,7 +23,11 @@ When the RFP has barely changed, the new hull is the previous final hull moved w
 nearest facet is certified by the first loop LP. The certificate is the same as cold, so the
 answer is exact either way; only the number and cost of the LPs change. A warm start from a
 problem of another shape (contact set) is ignored, and one whose points span no volume falls
-back to the cold start.
+back to the cold start. The returned warm start drops, a few per solve, the hull vertices the
+SUF's ball does not need (:class:`ExactSolver`, ``prune_trials``): on the torso push of
+ANYmal B a warm tick then takes ≈ 10-13 LPs instead of 17-24 (``tools/bench_suf_monitor.py``).
+Dropping too much cannot change the answer either: a facet that comes nearer than the SUF is
+not certified, its support point is added and the loop goes on.
 
 Unbounded RFPs are cut by the box ``|F_i| ≤ force_bound_N`` of the problem; a SUF equal to the
 bound means "at least the bound".

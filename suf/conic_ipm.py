@@ -42,7 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from scipy.linalg import lapack
+from scipy.linalg import blas, lapack
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
@@ -398,7 +398,8 @@ class ConicIPM:
             np.matmul(self._Ks, As, out=Bs)
         if self.normal_builder is not None:
             return self.normal_builder(self._Kl, self._Kq, self._Ks)
-        return B.T @ B
+        # upper triangle of BᵀB (B.T is Fortran-ordered: no copy); dpotrf reads only that
+        return np.asarray(blas.dsyrk(1.0, B.T))
 
     def _ksolve(self, F: FloatArray, B: FloatArray, Px: FloatArray, Pzt: FloatArray,
                 refine: bool) -> tuple[FloatArray, FloatArray]:

@@ -131,7 +131,7 @@ def test_suf_programs_match_clarabel(scenario_problems):
             ref = cls(backend="clarabel").solve(prob)
             assert ipm.status == ref.status == "optimal", name
             assert ipm.suf_N == pytest.approx(ref.suf_N, rel=1e-6), (name, cls.method)
-            assert ipm.info["backend"] == "ipm"
+            assert ipm.info["backend"] == "ipm" and ref.info["backend"] == "clarabel"
             assert ipm.info["fallbacks"] == 0, (name, cls.method)
             assert float(ipm.direction @ ref.direction) > 0.99, (name, cls.method)
 

@@ -1,0 +1,93 @@
+"""Time the affine and quadratic SUF per conic backend on the bench configurations.
+
+Same sampling as ``python -m suf bench`` (seed, configurations redrawn while exact is not
+optimal). Prints median (IQR) per case, method and backend [ms, wall-clock per solve call,
+matrices given] and the largest relative difference of the SUF between backends;
+``--json`` puts the figures on the last line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from typing import Any
+
+import numpy as np
+
+from suf.blas import limit_blas_threads
+from suf.exact import ExactSolver
+from suf.models import load_model
+from suf.problem import ProblemBuilder, SufProblem
+from suf.robust import BACKENDS, AffineSolver, QuadraticSolver
+from suf.scenarios import sample_configurations
+
+CASES = (("teleoperation", False), ("teleoperation", True), ("manipulation", False),
+         ("manipulation", True))
+
+
+def _problems(scenario: str, prongs: bool, n: int, seed: int) -> list[SufProblem]:
+    it = sample_configurations(scenario, prongs, seed)
+    builders: dict[tuple[Any, ...], ProblemBuilder] = {}
+    out: list[SufProblem] = []
+    ex = ExactSolver()
+    while len(out) < n:
+        s, _ = next(it)
+        key = (s.urdf, s.end_effector, tuple(c.label() for c in s.contacts))
+        if key not in builders:
+            builders[key] = ProblemBuilder(load_model(s.urdf), s.contacts, s.end_effector, 0.7)
+        prob = builders[key].build(s.q)
+        if ex.solve(prob).status == "optimal":
+            out.append(prob)
+    return out
+
+
+def run(n: int, seed: int) -> dict[str, Any]:
+    """{case: {method: {backend: {median, iqr}, "max_rel_diff": float}}}."""
+    res: dict[str, Any] = {}
+    for scenario, prongs in CASES:
+        key = f"{scenario}{' + prongs' if prongs else ''}"
+        probs = _problems(scenario, prongs, n, seed)
+        res[key] = {}
+        for cls in (AffineSolver, QuadraticSolver):
+            per: dict[str, Any] = {}
+            sufs: dict[str, np.ndarray] = {}
+            for backend in BACKENDS:
+                solver = cls(backend=backend)
+                solver.solve(probs[0])  # build the per-size solver once
+                out = [solver.solve(p) for p in probs]
+                t = np.array([r.time_ms for r in out])
+                q1, med, q3 = np.percentile(t, [25, 50, 75])
+                per[backend] = {"median": float(med), "iqr": float(q3 - q1),
+                                "fallbacks": int(sum(r.info.get("fallbacks", 0)
+                                                     for r in out))}
+                sufs[backend] = np.array([r.suf_N for r in out])
+            ref = np.maximum(np.abs(sufs["clarabel"]), 1e-12)
+            per["max_rel_diff"] = float(np.max(np.abs(sufs["ipm"] - sufs["clarabel"]) / ref))
+            res[key][cls.method] = per
+    return res
+
+
+def main(n: int, seed: int, as_json: bool) -> None:
+    """Run and print the table (and JSON)."""
+    limit_blas_threads(1)
+    res = run(n, seed)
+    print(f"load average: {os.getloadavg()[0]:.2f}; {n} configurations per case, seed {seed}")
+    print(f"{'case':<26}{'method':<11}" + "".join(f"{b + ' [ms]':>22}" for b in BACKENDS)
+          + f"{'max rel diff':>14}")
+    for key, per_case in res.items():
+        for method, per in per_case.items():
+            cells = "".join(f"{per[b]['median']:>11.3f} ({per[b]['iqr']:6.3f})  "
+                            for b in BACKENDS)
+            print(f"{key:<26}{method:<11}{cells}{per['max_rel_diff']:>12.1e}")
+    if as_json:
+        print(json.dumps(res))
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=30, help="configurations per case")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", action="store_true", help="figures as JSON on the last line")
+    a = ap.parse_args()
+    main(a.n, a.seed, a.json)

@@ -66,6 +66,9 @@ class PhaseConfig:
         lean_roll_rad: Roll of the torso to the right before the left legs lift [rad].
         lean_duration_s: Duration of the lean [s].
         rise_duration_s: Duration of the rise back to standing height [s].
+        place_at_liftoff: ``place-feet`` puts each freed foot back on its lift-off footprint
+            (moving back at its height first, then down), so that repeated trials keep the
+            stance; False puts it straight down where it is (stepping onto a new spot).
         min_prong_load_fraction: Each prong must carry at least this fraction of the weight
             before legs may lift.
         gains: Task gains (swing gains are the "low gains" of the freed legs).
@@ -81,6 +84,7 @@ class PhaseConfig:
     lean_roll_rad: float = 0.15
     lean_duration_s: float = 2.0
     rise_duration_s: float = 3.0
+    place_at_liftoff: bool = True
     min_prong_load_fraction: float = 0.10
     gains: Gains = field(default_factory=Gains)
 
@@ -175,6 +179,10 @@ class PhaseManager:
         self._last_forces: dict[str, FloatArray] = {}
         self._after_release: dict[str, str] = {}
         self._pending: list[tuple[str, str]] = []
+        self._liftoff: dict[str, FloatArray] = {}
+        """World position of each freed foot where it lifted off [m]."""
+        self._then: dict[str, MinJerk] = {}
+        """A foot's next swing segment (the descent after moving back over its footprint)."""
 
     # ------------------------------------------------------------------ helpers
     def _event(self, t: float, kind: str, msg: str) -> None:
@@ -202,6 +210,7 @@ class PhaseManager:
         self.ramps[name] = ForceRamp(0.0, self.weight_N, t, self.cfg.blend_s)
         self.swing.pop(name, None)
         self.swing_hold.pop(name, None)
+        self._then.pop(name, None)
 
     def _release(self, name: str, t: float, then: str) -> None:
         f0 = max(self._prong_load(name) if name in self._last_forces else 0.0, 1.0)
@@ -308,10 +317,21 @@ class PhaseManager:
         cfg = self.cfg
         for f, plan in list(self.swing.items()):
             p_now, _, _ = plan.at(t)
-            target = p_now.copy()
-            target[2] = self.rm.contact_radius_m(f) - 0.003
-            self.swing[f] = MinJerk(p_now, target, t, cfg.lift_duration_s)
+            ground = self.rm.contact_radius_m(f) - 0.003
+            home = self._liftoff.pop(f, None)
             self.swing_hold.pop(f, None)
+            if cfg.place_at_liftoff and home is not None:
+                over = home.copy()
+                over[2] = p_now[2]
+                down = home.copy()
+                down[2] = ground
+                self.swing[f] = MinJerk(p_now, over, t, cfg.lift_duration_s)
+                self._then[f] = MinJerk(over, down, t + cfg.lift_duration_s,
+                                        cfg.lift_duration_s)
+            else:
+                target = p_now.copy()
+                target[2] = ground
+                self.swing[f] = MinJerk(p_now, target, t, cfg.lift_duration_s)
         if self.roll_plan is not None or abs(self.roll_ref) > 1e-6:
             self._pending.append(("unlean_after_place", ""))
 
@@ -380,7 +400,11 @@ class PhaseManager:
             if f in self.swing_hold:
                 continue
             if self.phase is Phase.PLACE_FEET and plan.done(t):
-                self._make(f, t)
+                nxt = self._then.pop(f, None)
+                if nxt is not None:
+                    self.swing[f] = MinJerk(nxt.p0, nxt.p1, t, nxt.T)
+                else:
+                    self._make(f, t)
         if self.phase is Phase.PLACE_FEET and not self.swing and not self.ramps:
             self._run_pending("unlean_after_place", t)
             if self.roll_plan is None:
@@ -418,6 +442,7 @@ class PhaseManager:
         cfg = self.cfg
         if then in ("lift_front", "lift_left"):
             p0 = self._frame_pos(q, name)
+            self._liftoff[name] = p0.copy()
             top = p0 + np.array([0.0, 0.0, cfg.lift_height_m])
             if then == "lift_front":
                 top[0] += cfg.front_reach_m

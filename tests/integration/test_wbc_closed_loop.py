@@ -48,6 +48,7 @@ def run_trial(desc: Any, seconds: float, script: tuple[ScriptStep, ...] | None,
             rows.append({
                 "t": t, "phase": trial.phases.phase.value, "q": bank.q_pin(),
                 "feet_z": {f: float(bank.data.site_xpos[s][2]) for f, s in feet.items()},
+                "feet_xy": {f: bank.data.site_xpos[s][:2].copy() for f, s in feet.items()},
                 "knee_tau": np.abs(bank.actuators.tau_measured[knees]).max(),
                 "push": float(np.linalg.norm(bank.push_force_N())),
             })
@@ -110,6 +111,9 @@ def test_full_prong_trial(anymal) -> None:
     assert abs(np.median(on_prongs) - prong_h) < 0.01
     final = rows[-1]["q"]
     assert abs(final[2] - run.trial.phases.stand_height) < 0.01
+    # place-feet puts the freed feet back on their footprints: a repeated trial keeps its stance
+    for f, xy in rows[0]["feet_xy"].items():
+        assert np.linalg.norm(rows[-1]["feet_xy"][f] - xy) < 0.02, f
 
 
 def _push_peak_knee(run: Run, push: PushProfile) -> tuple[float, float]:

@@ -275,6 +275,9 @@ def run_closed_loop(desc: RobotDescription, backend: str, seconds: float, *,
                    "trial_finished": s["trial_finished"], "controller_fault": s["controller_fault"],
                    "faults": [e for e in s["events"] if e["kind"] == "fault"],
                    "fallback_solves": s["fallback_solves"],
+                   "degraded_ticks": s["degraded_ticks"],
+                   "caps_lifted_ticks": s["caps_lifted_ticks"],
+                   "warnings": [e for e in s["events"] if e["kind"] == "warning"],
                    "max_abs_tau_ratio": s["max_abs_tau_ratio"],
                    "level_status_counts": s["level_status_counts"]}
     return rec

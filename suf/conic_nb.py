@@ -8,9 +8,11 @@ Same problem form, method, statuses and stopping criteria as :class:`suf.conic_i
 with the rows of ``A`` in cone order and PSD cones in svec (upper triangle column by column,
 off-diagonal × √2, Clarabel's ``PSDTriangleConeT``). A whole solve — initial point, every
 iteration, termination — is one call into compiled code (:func:`_ipm`); there is no Python in
-the loop and no LAPACK call except the one Cholesky factorisation of the normal matrix per
-iteration (the cone operations on the 4×4 blocks are hand-written: Cholesky, one-sided Jacobi
-SVD for the Nesterov–Todd scaling of PSD blocks, Jacobi eigenvalues for the step length).
+the loop and one LAPACK call per iteration (``dpotrf`` through ``np.linalg.cholesky`` on the normal matrix;
+run with one OpenBLAS thread, :func:`suf.blas.limit_blas_threads`); the cone operations on
+the small blocks are hand-written (Cholesky, one-sided Jacobi SVD for the Nesterov–Todd
+scaling of PSD blocks, Jacobi eigenvalues with a Gershgorin / Cholesky pre-test for the step
+length).
 
 ``A`` is given in two parts that are added (:class:`SparseRows` + optional :class:`KronPart`):
 
@@ -52,7 +54,7 @@ IntArray = npt.NDArray[np.int64]
 #: Static regularisation of the normal matrix, relative to max(1, its largest diagonal).
 REGULARISATION = 1e-13
 #: Iterative-refinement steps after each Newton solve (on the unregularised system).
-REFINE_STEPS = 2
+REFINE_STEPS = 1
 
 _NB = {"cache": True, "fastmath": False, "nogil": True}
 
@@ -123,7 +125,7 @@ def _chol_small(M: Any, L: Any) -> bool:  # pragma: no cover - compiled
 def _svd_small(W: Any, U: Any, sig: Any) -> None:  # pragma: no cover - compiled
     """One-sided Jacobi SVD: W (d × d, overwritten) = U diag(sig) Vᵀ (V not formed)."""
     d = W.shape[0]
-    for _sweep in range(60):
+    for _sweep in range(30):
         rotated = False
         for p in range(d - 1):
             for q in range(p + 1, d):
@@ -134,7 +136,7 @@ def _svd_small(W: Any, U: Any, sig: Any) -> None:  # pragma: no cover - compiled
                     al += W[i, p] * W[i, p]
                     be += W[i, q] * W[i, q]
                     ga += W[i, p] * W[i, q]
-                if abs(ga) <= 1e-16 * np.sqrt(al * be) or ga == 0.0:
+                if abs(ga) <= 1e-15 * np.sqrt(al * be) or ga == 0.0:
                     continue
                 rotated = True
                 zeta = (be - al) / (2.0 * ga)
@@ -162,19 +164,19 @@ def _svd_small(W: Any, U: Any, sig: Any) -> None:  # pragma: no cover - compiled
 def _min_eig_small(M: Any) -> float:  # pragma: no cover - compiled
     """Smallest eigenvalue of the symmetric d × d M (cyclic Jacobi; M is overwritten)."""
     d = M.shape[0]
-    for _sweep in range(60):
+    for _sweep in range(30):
         off = 0.0
         dia = 0.0
         for p in range(d):
             dia += M[p, p] * M[p, p]
             for q in range(p + 1, d):
                 off += M[p, q] * M[p, q]
-        if off <= 1e-32 * dia or off == 0.0:
+        if off <= 1e-30 * dia or off == 0.0:
             break
         for p in range(d - 1):
             for q in range(p + 1, d):
                 apq = M[p, q]
-                if apq == 0.0:
+                if abs(apq) <= 1e-17 * (abs(M[p, p]) + abs(M[q, q])) or apq == 0.0:
                     continue
                 theta = (M[q, q] - M[p, p]) / (2.0 * apq)
                 tt = (1.0 if theta >= 0.0 else -1.0) / (abs(theta) + np.sqrt(theta * theta + 1.0))
@@ -267,7 +269,8 @@ def _rmatvec(y: Any, out: Any, rp: Any, rc: Any, rv: Any, kind: int, koff: int, 
 @njit(**_NB)
 def _normal(H: Any, Gl: Any, Gq: Any, Gs: Any, m0: int, dq: int, pq: int, t: int, ps: int,
             rp: Any, rc: Any, rv: Any, kind: int, kS: Any, kcol: Any, ka: Any, kP: Any,
-            GS: Any, Mup: Any) -> None:  # pragma: no cover - compiled
+            ksym: Any, GS: Any, Mup: Any, Cr: Any, used: Any, glist: Any
+            ) -> None:  # pragma: no cover - compiled
     """H = Σ_blocks A_blkᵀ G_blk A_blk (full symmetric), G the block scalings' WᵀW inverse."""
     H[:, :] = 0.0
     # rest part: nonnegative rows (1 × 1 blocks), SOC blocks, PSD blocks
@@ -299,7 +302,7 @@ def _normal(H: Any, Gl: Any, Gq: Any, Gs: Any, m0: int, dq: int, pq: int, t: int
     nb, k = ka.shape
     kt, E = kS.shape
     koff = m0 if kind == 1 else m0 + pq * dq
-    q = 0
+    nused = 0
     for i in range(nb):
         # GS = G_i S (kt × E); Mup[i, (e ≤ f)] = (Sᵀ G_i S)[e, f]
         for r in range(kt):
@@ -317,30 +320,48 @@ def _normal(H: Any, Gl: Any, Gq: Any, Gs: Any, m0: int, dq: int, pq: int, t: int
                     acc += kS[r, e] * GS[r, f]
                 Mup[i, q] = acc
                 q += 1
-        # cross terms with the rest part's nonzeros in this block
+        # cross terms with the rest part's nonzeros in this block: Cr[g, (e, l)] accumulates
+        # (Σ_r v_rg GS[r, e]) a_il for the rest columns g that occur in Kronecker blocks
         o = koff + i * kt
         for r in range(kt):
             for p1 in range(rp[o + r], rp[o + r + 1]):
                 g1 = rc[p1]
+                if used[g1] < 0:
+                    used[g1] = nused
+                    glist[nused] = g1
+                    Cr[nused, :] = 0.0
+                    nused += 1
+                u = used[g1]
                 v1 = rv[p1]
                 for e in range(E):
                     w = v1 * GS[r, e]
-                    if w == 0.0:
-                        continue
                     for l in range(k):
-                        val = w * ka[i, l]
-                        c2 = kcol[e, l]
-                        H[g1, c2] += val
-                        H[c2, g1] += val
-    # Kronecker × Kronecker: T[(e, f), (l, l')] = Σ_i Mup[i, (e, f)] a_il a_il'
-    T = np.dot(Mup.T, kP)
+                        Cr[u, e * k + l] += w * ka[i, l]
+    for u in range(nused):
+        g1 = glist[u]
+        used[g1] = -1
+        for e in range(E):
+            for l in range(k):
+                val = Cr[u, e * k + l]
+                c2 = kcol[e, l]
+                H[g1, c2] += val
+                H[c2, g1] += val
+    # Kronecker × Kronecker: T[(e, f), (l ≤ l')] = Σ_i Mup[i, (e, f)] a_il a_il'
+    nq = Mup.shape[1]
+    nsym = kP.shape[1]
+    T = np.zeros((nq, nsym))
+    for i in range(nb):
+        for q in range(nq):
+            mq = Mup[i, q]
+            for j in range(nsym):
+                T[q, j] += mq * kP[i, j]
     q = 0
     for e in range(E):
         for f in range(e, E):
             for l in range(k):
                 ce = kcol[e, l]
                 for l2 in range(k):
-                    v = T[q, l * k + l2]
+                    v = T[q, ksym[l, l2]]
                     cf = kcol[f, l2]
                     H[ce, cf] += v
                     if e != f:
@@ -350,18 +371,29 @@ def _normal(H: Any, Gl: Any, Gq: Any, Gs: Any, m0: int, dq: int, pq: int, t: int
 
 @njit(**_NB)
 def _chol_solve(L: Any, r: Any, out: Any) -> None:  # pragma: no cover - compiled
-    """out = (L Lᵀ)⁻¹ r."""
+    """out = (L Lᵀ)⁻¹ r for the lower factor L of :func:`_factor` (C order)."""
     n = r.shape[0]
-    for i in range(n):
-        acc = r[i]
-        for j in range(i):
-            acc -= L[i, j] * out[j]
-        out[i] = acc / L[i, i]
-    for j in range(n - 1, -1, -1):
-        out[j] /= L[j, j]
-        xj = out[j]
-        for i in range(j):
-            out[i] -= L[j, i] * xj
+    for i in range(n):  # L y = r (dot products on rows of L, 4 partial sums)
+        a0 = 0.0
+        a1 = 0.0
+        a2 = 0.0
+        a3 = 0.0
+        j = 0
+        while j + 3 < i:
+            a0 += L[i, j] * out[j]
+            a1 += L[i, j + 1] * out[j + 1]
+            a2 += L[i, j + 2] * out[j + 2]
+            a3 += L[i, j + 3] * out[j + 3]
+            j += 4
+        while j < i:
+            a0 += L[i, j] * out[j]
+            j += 1
+        out[i] = (r[i] - ((a0 + a1) + (a2 + a3))) / L[i, i]
+    for k in range(n - 1, -1, -1):  # Lᵀ x = y (axpy on rows of L)
+        xk = out[k] / L[k, k]
+        out[k] = xk
+        for i in range(k):
+            out[i] -= xk * L[k, i]
 
 
 # ============================================================================ cone algebra
@@ -576,7 +608,8 @@ def _lam_solve(lam: Any, d: Any, out: Any, m0: int, dq: int, pq: int, ds: int, p
 
 @njit(**_NB)
 def _max_step(lam: Any, dv: Any, m0: int, dq: int, pq: int, ds: int, ps: int, full: Any,
-              unscale: Any, sig: Any, X: Any) -> float:  # pragma: no cover - compiled
+              unscale: Any, sig: Any, X: Any, Y: Any, Z: Any
+              ) -> float:  # pragma: no cover - compiled
     """−min over cones of the smallest eigenvalue of the λ-relative direction dv (≥ 0)."""
     worst = 0.0
     for r in range(m0):
@@ -602,9 +635,22 @@ def _max_step(lam: Any, dv: Any, m0: int, dq: int, pq: int, ds: int, ps: int, fu
     for i in range(ps):
         o = m0 + pq * dq + i * t
         _mat(dv, o, full, unscale, X)
+        lb = np.inf  # Gershgorin lower bound of the smallest eigenvalue
         for a in range(ds):
+            rad = 0.0
             for bb in range(ds):
                 X[a, bb] /= np.sqrt(sig[i, a] * sig[i, bb])
+                if bb != a:
+                    rad += abs(X[a, bb])
+            lb = min(lb, X[a, a] - rad)
+        if -lb <= worst:  # Gershgorin: this cone cannot be the most restrictive one
+            continue
+        for a in range(ds):  # nor if X + worst·I is positive definite
+            for bb in range(ds):
+                Y[a, bb] = X[a, bb]
+            Y[a, a] += worst
+        if worst > 0.0 and _chol_small(Y, Z):
+            continue
         worst = max(worst, -_min_eig_small(X))
     return worst
 
@@ -619,7 +665,10 @@ def _ratio(v: float, dv: float) -> float:  # pragma: no cover - compiled
 
 @njit(**_NB)
 def _factor(H: Any, reg: float) -> Any:  # pragma: no cover - compiled
-    """Cholesky factor of H + reg·max(1, max diag)·I, or an empty array on failure."""
+    """Lower Cholesky factor of H + reg·max(1, max diag)·I (LAPACK dpotrf; H is modified).
+
+    An empty array if the matrix is not numerically positive definite.
+    """
     n = H.shape[0]
     dmax = 1.0
     for i in range(n):
@@ -701,11 +750,21 @@ def _ipm(c: Any, b: Any, dims: Any, tols: Any, rp: Any, rc: Any, rv: Any, kind: 
     kt = kS.shape[0]
     koff = m0 if kind == 1 else m0 + pq * dq
     nbk, kk_ = ka.shape
-    kP = np.empty((nbk, kk_ * kk_))
+    ksym = np.empty((kk_, kk_), dtype=np.int64)  # packed index of the pair (l, l')
+    q = 0
+    for l in range(kk_):
+        for l2 in range(l, kk_):
+            ksym[l, l2] = q
+            ksym[l2, l] = q
+            q += 1
+    kP = np.empty((nbk, q))
     for i in range(nbk):
         for l in range(kk_):
-            for l2 in range(kk_):
-                kP[i, l * kk_ + l2] = ka[i, l] * ka[i, l2]
+            for l2 in range(l, kk_):
+                kP[i, ksym[l, l2]] = ka[i, l] * ka[i, l2]
+    Cr = np.empty((n, max(E, 1) * kk_))
+    used = np.full(n, -1, dtype=np.int64)
+    glist = np.empty(n, dtype=np.int64)
     GS = np.empty((max(kt, 1), max(E, 1)))
     Mup = np.zeros((nbk, E * (E + 1) // 2))
     H = np.empty((n, n))
@@ -720,7 +779,8 @@ def _ipm(c: Any, b: Any, dims: Any, tols: Any, rp: Any, rc: Any, rv: Any, kind: 
     info[1] = np.nan
 
     # ---- initial point: x = argmin ‖Ax − b‖, s = b − Ax, z = −A(AᵀA)⁻¹c, shifted into K
-    _normal(H, Gl, Gq, Gs, m0, dq, pq, t, ps, rp, rc, rv, kind, kS, kcol, ka, kP, GS, Mup)
+    _normal(H, Gl, Gq, Gs, m0, dq, pq, t, ps, rp, rc, rv, kind, kS, kcol, ka, kP, ksym, GS,
+            Mup, Cr, used, glist)
     L = _factor(H, 1e-12)
     if L.shape[0] == 0:
         x_out[:] = np.nan
@@ -842,8 +902,8 @@ def _ipm(c: Any, b: Any, dims: Any, tols: Any, rp: Any, rc: Any, rv: Any, kind: 
         _apply_K(b, bt, False, m0, dq, pq, t, ps, Kl, Kq, Ks)
         _apply_K(rz, Krz, False, m0, dq, pq, t, ps, Kl, Kq, Ks)
         _gram(m0, dq, pq, t, ps, Kl, Kq, Ks, Gl, Gq, Gs)
-        _normal(H, Gl, Gq, Gs, m0, dq, pq, t, ps, rp, rc, rv, kind, kS, kcol, ka, kP, GS,
-                Mup)
+        _normal(H, Gl, Gq, Gs, m0, dq, pq, t, ps, rp, rc, rv, kind, kS, kcol, ka, kP, ksym,
+                GS, Mup, Cr, used, glist)
         L = _factor(H, reg)
         if L.shape[0] == 0:
             break
@@ -873,8 +933,8 @@ def _ipm(c: Any, b: Any, dims: Any, tols: Any, rp: Any, rc: Any, rv: Any, kind: 
             ds_[r] = -lam[r] - qq
             dz_[r] = qq
         dkappa = -kappa - kappa * dtau / tau
-        worst = max(_max_step(lam, ds_, m0, dq, pq, ds, ps, full, unscale, sig, X1),
-                    _max_step(lam, dz_, m0, dq, pq, ds, ps, full, unscale, sig, X1))
+        worst = max(_max_step(lam, ds_, m0, dq, pq, ds, ps, full, unscale, sig, X1, X2, L1),
+                    _max_step(lam, dz_, m0, dq, pq, ds, ps, full, unscale, sig, X1, X2, L1))
         a_aff = min(1.0, np.inf if worst <= 0.0 else 1.0 / worst, _ratio(tau, dtau),
                     _ratio(kappa, dkappa))
         sigma = (1.0 - a_aff) ** 3
@@ -907,8 +967,8 @@ def _ipm(c: Any, b: Any, dims: Any, tols: Any, rp: Any, rc: Any, rv: Any, kind: 
             ds_[r] = -wv[r] - qq
             dz_[r] = qq
         dkappa = (-dk - kappa * dtau) / tau
-        worst = max(_max_step(lam, ds_, m0, dq, pq, ds, ps, full, unscale, sig, X1),
-                    _max_step(lam, dz_, m0, dq, pq, ds, ps, full, unscale, sig, X1))
+        worst = max(_max_step(lam, ds_, m0, dq, pq, ds, ps, full, unscale, sig, X1, X2, L1),
+                    _max_step(lam, dz_, m0, dq, pq, ds, ps, full, unscale, sig, X1, X2, L1))
         alpha = min(1.0, frac * min(np.inf if worst <= 0.0 else 1.0 / worst,
                                     _ratio(tau, dtau), _ratio(kappa, dkappa)))
         if not alpha > 1e-12:

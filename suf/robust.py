@@ -34,6 +34,7 @@ import numpy.typing as npt
 import scipy.sparse as sp
 
 from suf.conic_ipm import Cones, ConicIPM
+from suf.conic_nb import ConicNB, KronPart, SparseRows, warmup
 from suf.errors import SolverError
 from suf.problem import SufProblem
 from suf.result import SufResult
@@ -100,7 +101,7 @@ def _settings() -> clarabel.DefaultSettings:
     return st
 
 
-BACKENDS = ("ipm", "clarabel")
+BACKENDS = ("nb", "ipm", "clarabel")
 
 
 @dataclass
@@ -112,6 +113,40 @@ class _Sol:
     z: FloatArray
     iterations: int
     raw_status: str
+
+
+@dataclass(frozen=True)
+class _Pattern:
+    """Constant part of a structured SUF program of one size (see ``_structured``).
+
+    ``rest`` in CSR (indptr, indices, vals with the constant entries); ``af_pos`` the data
+    positions of ``af_scale · a_F[i, j]`` (row-major over (i, j)); ``b_pos`` the rows holding
+    ``b_i``; ``kind, S, cols`` the Kronecker part (:class:`suf.conic_nb.KronPart`, ``a = a_z``).
+    """
+
+    m: int
+    n: int
+    indptr: npt.NDArray[np.int64]
+    indices: npt.NDArray[np.int64]
+    vals: FloatArray
+    af_pos: npt.NDArray[np.int64]
+    af_scale: float
+    b_pos: npt.NDArray[np.int64]
+    kind: str
+    S: FloatArray
+    cols: npt.NDArray[np.int64]
+
+
+def _csr(m: int, r: npt.NDArray[np.int64], c: npt.NDArray[np.int64], v: FloatArray
+         ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], FloatArray,
+                    npt.NDArray[np.int64]]:
+    """COO → CSR: (indptr, indices, data, pos) with data[pos[e]] = v[e] (entries in order)."""
+    order = np.argsort(r, kind="stable")
+    pos = np.empty(order.size, dtype=np.int64)
+    pos[order] = np.arange(order.size)
+    indptr = np.zeros(m + 1, dtype=np.int64)
+    np.cumsum(np.bincount(r, minlength=m), out=indptr[1:])
+    return indptr, c[order].astype(np.int64), v[order].astype(float), pos
 
 
 def _status(sol: clarabel.DefaultSolution) -> str:
@@ -155,7 +190,11 @@ class _ConicBase:
         self.min_working_rows = int(min_working_rows)
         self._solvers: dict[tuple[int, int], clarabel.DefaultSolver] = {}
         self._ipms: dict[tuple[int, int], ConicIPM] = {}
+        self._nbs: dict[tuple[int, int], ConicNB] = {}
+        self._patterns: dict[tuple[int, int], _Pattern] = {}
         self.fallbacks = 0
+        if backend == "nb":
+            warmup()
 
     def _cones(self, p: int) -> Cones:
         raise NotImplementedError
@@ -167,9 +206,41 @@ class _ConicBase:
     def _violated(self, rows: RobustRows, x: FloatArray) -> npt.NDArray[np.bool_]:
         raise NotImplementedError
 
+    def _pattern(self, p: int, k: int) -> _Pattern:
+        raise NotImplementedError
+
+    def _structured(self, rows: RobustRows, bound: float
+                    ) -> tuple[FloatArray, SparseRows, KronPart, int]:
+        """(b, rest, kron, n) of the program for :class:`ConicNB` (A = rest + kron)."""
+        p, k = rows.a_z.shape
+        key = (p, k)
+        pat = self._patterns.get(key)
+        if pat is None:
+            pat = self._pattern(p, k)
+            self._patterns[key] = pat
+        vals = pat.vals.copy()
+        vals[pat.af_pos] = (pat.af_scale * rows.a_F).reshape(-1)
+        b = np.zeros(pat.m)
+        b[1] = bound
+        b[pat.b_pos] = rows.b
+        rest = SparseRows(pat.indptr, pat.indices, vals)
+        return b, rest, KronPart(pat.kind, pat.S, pat.cols, rows.a_z), pat.n
+
     def _solve_rows(self, rows: RobustRows, bound: float) -> _Sol:
-        A, b, cones, n = self._assemble(rows, bound)
         key = (rows.b.shape[0], rows.a_z.shape[1])
+        if self.backend == "nb":
+            bs, rest, kron, n = self._structured(rows, bound)
+            nb = self._nbs.get(key)
+            if nb is None:
+                nb = ConicNB(n, self._cones(rows.b.shape[0]))
+                self._nbs[key] = nb
+            q = np.zeros(n)
+            q[0] = -1.0
+            r = nb.solve_structured(q, bs, rest, kron)
+            if r.status in ("optimal", "infeasible", "unbounded"):
+                return _Sol(r.status, r.x, r.z, r.iterations, f"nb:{r.status}")
+            self.fallbacks += 1
+        A, b, cones, n = self._assemble(rows, bound)
         if self.backend == "ipm":
             ipm = self._ipms.get(key)
             if ipm is None:
@@ -290,6 +361,22 @@ class AffineSolver(_ConicBase):
         cones += [clarabel.SecondOrderConeT(4)] * p
         return A, b, cones, n
 
+    def _pattern(self, p: int, k: int) -> _Pattern:
+        # rest: the bound rows on ρ and ρ's coefficient −a_Fij in rows base+1+j; Kronecker
+        # part: a_z on z0 (row base) and −a_z on Ṽ[·, j] (row base+1+j).
+        base = 2 + 4 * np.arange(p, dtype=np.int64)
+        r = np.concatenate([[0, 1], (base[:, None] + 1 + np.arange(3)).reshape(-1)])
+        v = np.concatenate([[-1.0, 1.0], np.zeros(3 * p)])
+        m = 2 + 4 * p
+        indptr, indices, vals, pos = _csr(m, r.astype(np.int64), np.zeros(r.size, np.int64), v)
+        S = np.diag([1.0, -1.0, -1.0, -1.0])
+        cols = np.empty((4, k), dtype=np.int64)
+        cols[0] = 1 + np.arange(k)
+        for j in range(3):
+            cols[1 + j] = 1 + k + 3 * np.arange(k) + j
+        return _Pattern(m, 1 + 4 * k, indptr, indices, vals, pos[2:], -1.0, base, "soc", S,
+                        cols)
+
     def _violated(self, rows: RobustRows, x: FloatArray) -> npt.NDArray[np.bool_]:
         """Rows whose robust constraint fails at (ρ, z0, Ṽ) = x (exact test)."""
         k = rows.a_z.shape[1]
@@ -380,6 +467,44 @@ class QuadraticSolver(_ConicBase):
         cones: list[object] = [clarabel.NonnegativeConeT(2 + p)]
         cones += [clarabel.PSDTriangleConeT(4)] * p
         return A, b, cones, n
+
+    def _pattern(self, p: int, k: int) -> _Pattern:
+        # rest: bound rows on ρ, ξ ≥ 0, and per LMI ξ_i on the diagonal (+1 at (0,0), −1 at
+        # (1+r,1+r)) and ρ's coefficient (√2/2) a_Fij at (0,1+j); Kronecker part: a_z on z0,
+        # (√2/2) a_z on Ṽ[·, j] and (1 or √2) a_z on W[·, e].
+        iV = 1 + k
+        iW = iV + 3 * k
+        ixi = iW + 6 * k
+        ar = np.arange(p, dtype=np.int64)
+        base = 2 + p + 10 * ar
+        P = _SVEC_POS
+        r_l = [np.array([0, 1]), 2 + ar, base + P[(0, 0)]]
+        c_l = [np.array([0, 0]), ixi + ar, ixi + ar]
+        v_l = [np.array([-1.0, 1.0]), -np.ones(p), np.ones(p)]
+        for d in range(3):
+            r_l.append(base + P[(1 + d, 1 + d)])
+            c_l.append(ixi + ar)
+            v_l.append(-np.ones(p))
+        n_const = sum(a.size for a in r_l)
+        r_l.append((base[:, None] + np.array([P[(0, 1 + j)] for j in range(3)])).reshape(-1))
+        c_l.append(np.zeros(3 * p, dtype=np.int64))
+        v_l.append(np.zeros(3 * p))
+        m = 2 + p + 10 * p
+        indptr, indices, vals, pos = _csr(m, np.concatenate(r_l).astype(np.int64),
+                                          np.concatenate(c_l).astype(np.int64),
+                                          np.concatenate(v_l))
+        S = np.zeros((10, 10))
+        cols = np.empty((10, k), dtype=np.int64)
+        S[P[(0, 0)], 0] = 1.0
+        cols[0] = 1 + np.arange(k)
+        for j in range(3):
+            S[P[(0, 1 + j)], 1 + j] = _SQRT2 / 2
+            cols[1 + j] = iV + 3 * np.arange(k) + j
+        for e, (rr, cc) in enumerate(_SYM3):
+            S[P[(1 + rr, 1 + cc)], 4 + e] = 1.0 if rr == cc else _SQRT2
+            cols[4 + e] = iW + 6 * np.arange(k) + e
+        return _Pattern(m, ixi + p, indptr, indices, vals, pos[n_const:], _SQRT2 / 2,
+                        base + P[(0, 0)], "psd", S, cols)
 
     def _violated(self, rows: RobustRows, x: FloatArray) -> npt.NDArray[np.bool_]:
         """Rows that may fail at x: sufficient test ``a_z·z0 + ‖c‖ + max(0, λmax(Q)) ≤ b``.

@@ -8,11 +8,11 @@ Same problem form, method, statuses and stopping criteria as :class:`suf.conic_i
 with the rows of ``A`` in cone order and PSD cones in svec (upper triangle column by column,
 off-diagonal × √2, Clarabel's ``PSDTriangleConeT``). A whole solve — initial point, every
 iteration, termination — is one call into compiled code (:func:`_ipm`); there is no Python in
-the loop and one LAPACK call per iteration (``dpotrf`` through ``np.linalg.cholesky`` on the normal matrix;
-run with one OpenBLAS thread, :func:`suf.blas.limit_blas_threads`); the cone operations on
-the small blocks are hand-written (Cholesky, one-sided Jacobi SVD for the Nesterov–Todd
-scaling of PSD blocks, Jacobi eigenvalues with a Gershgorin / Cholesky pre-test for the step
-length).
+the loop and one LAPACK call per iteration (``dpotrf`` through ``np.linalg.cholesky`` on
+the normal matrix; run with one OpenBLAS thread, :func:`suf.blas.limit_blas_threads`); the
+cone operations on the small blocks are hand-written (Cholesky, one-sided Jacobi SVD for the
+Nesterov–Todd scaling of PSD blocks, Jacobi eigenvalues with a Gershgorin / Cholesky
+pre-test for the step length).
 
 ``A`` is given in two parts that are added (:class:`SparseRows` + optional :class:`KronPart`):
 
@@ -56,7 +56,7 @@ REGULARISATION = 1e-13
 #: Iterative-refinement steps after each Newton solve (on the unregularised system).
 REFINE_STEPS = 1
 
-_NB = {"cache": True, "fastmath": False, "nogil": True}
+_jit = njit(cache=True, fastmath=False, nogil=True)
 
 
 @dataclass(frozen=True)
@@ -99,7 +99,7 @@ class KronPart:
 # =================================================================== small dense kernels
 
 
-@njit(**_NB)
+@_jit
 def _chol_small(M: Any, L: Any) -> bool:  # pragma: no cover - compiled
     """L = lower Cholesky factor of the d × d symmetric M; False if not positive definite."""
     d = M.shape[0]
@@ -121,7 +121,7 @@ def _chol_small(M: Any, L: Any) -> bool:  # pragma: no cover - compiled
     return True
 
 
-@njit(**_NB)
+@_jit
 def _svd_small(W: Any, U: Any, sig: Any) -> None:  # pragma: no cover - compiled
     """One-sided Jacobi SVD: W (d × d, overwritten) = U diag(sig) Vᵀ (V not formed)."""
     d = W.shape[0]
@@ -160,7 +160,7 @@ def _svd_small(W: Any, U: Any, sig: Any) -> None:  # pragma: no cover - compiled
             U[i, j] = W[i, j] / sj if sj > 0.0 else (1.0 if i == j else 0.0)
 
 
-@njit(**_NB)
+@_jit
 def _min_eig_small(M: Any) -> float:  # pragma: no cover - compiled
     """Smallest eigenvalue of the symmetric d × d M (cyclic Jacobi; M is overwritten)."""
     d = M.shape[0]
@@ -198,7 +198,7 @@ def _min_eig_small(M: Any) -> float:  # pragma: no cover - compiled
     return out
 
 
-@njit(**_NB)
+@_jit
 def _mat(u: Any, o: int, full: Any, unscale: Any, X: Any) -> None:  # pragma: no cover
     """X = mat(u[o:o+t]) (d × d symmetric)."""
     d = X.shape[0]
@@ -210,10 +210,10 @@ def _mat(u: Any, o: int, full: Any, unscale: Any, X: Any) -> None:  # pragma: no
 # ======================================================================== the problem data
 
 
-@njit(**_NB)
+@_jit
 def _matvec(x: Any, out: Any, rp: Any, rc: Any, rv: Any, kind: int, koff: int, kt: int,
             kS: Any, kcol: Any, ka: Any, Y: Any) -> None:  # pragma: no cover - compiled
-    """out = A x (rest part, then the Kronecker rows)."""
+    """A x into out (rest part, then the Kronecker rows)."""
     m = out.shape[0]
     for r in range(m):
         acc = 0.0
@@ -227,8 +227,8 @@ def _matvec(x: Any, out: Any, rp: Any, rc: Any, rv: Any, kind: int, koff: int, k
     for i in range(nb):
         for e in range(E):
             acc = 0.0
-            for l in range(k):
-                acc += ka[i, l] * x[kcol[e, l]]
+            for lc in range(k):
+                acc += ka[i, lc] * x[kcol[e, lc]]
             Y[e] = acc
         o = koff + i * kt
         for r in range(kt):
@@ -238,10 +238,10 @@ def _matvec(x: Any, out: Any, rp: Any, rc: Any, rv: Any, kind: int, koff: int, k
             out[o + r] += acc
 
 
-@njit(**_NB)
+@_jit
 def _rmatvec(y: Any, out: Any, rp: Any, rc: Any, rv: Any, kind: int, koff: int, kt: int,
              kS: Any, kcol: Any, ka: Any, Y: Any) -> None:  # pragma: no cover - compiled
-    """out = Aᵀ y."""
+    """Aᵀ y into out."""
     out[:] = 0.0
     m = y.shape[0]
     for r in range(m):
@@ -262,11 +262,11 @@ def _rmatvec(y: Any, out: Any, rp: Any, rc: Any, rv: Any, kind: int, koff: int, 
             Y[e] = acc
         for e in range(E):
             ye = Y[e]
-            for l in range(k):
-                out[kcol[e, l]] += ye * ka[i, l]
+            for lc in range(k):
+                out[kcol[e, lc]] += ye * ka[i, lc]
 
 
-@njit(**_NB)
+@_jit
 def _normal(H: Any, Gl: Any, Gq: Any, Gs: Any, m0: int, dq: int, pq: int, t: int, ps: int,
             rp: Any, rc: Any, rv: Any, kind: int, kS: Any, kcol: Any, ka: Any, kP: Any,
             ksym: Any, GS: Any, Mup: Any, Cr: Any, used: Any, glist: Any
@@ -320,7 +320,7 @@ def _normal(H: Any, Gl: Any, Gq: Any, Gs: Any, m0: int, dq: int, pq: int, t: int
                     acc += kS[r, e] * GS[r, f]
                 Mup[i, q] = acc
                 q += 1
-        # cross terms with the rest part's nonzeros in this block: Cr[g, (e, l)] accumulates
+        # cross terms with the rest part's nonzeros in this block: Cr[g, (e, lc)] accumulates
         # (Σ_r v_rg GS[r, e]) a_il for the rest columns g that occur in Kronecker blocks
         o = koff + i * kt
         for r in range(kt):
@@ -335,15 +335,15 @@ def _normal(H: Any, Gl: Any, Gq: Any, Gs: Any, m0: int, dq: int, pq: int, t: int
                 v1 = rv[p1]
                 for e in range(E):
                     w = v1 * GS[r, e]
-                    for l in range(k):
-                        Cr[u, e * k + l] += w * ka[i, l]
+                    for lc in range(k):
+                        Cr[u, e * k + lc] += w * ka[i, lc]
     for u in range(nused):
         g1 = glist[u]
         used[g1] = -1
         for e in range(E):
-            for l in range(k):
-                val = Cr[u, e * k + l]
-                c2 = kcol[e, l]
+            for lc in range(k):
+                val = Cr[u, e * k + lc]
+                c2 = kcol[e, lc]
                 H[g1, c2] += val
                 H[c2, g1] += val
     # Kronecker × Kronecker: T[(e, f), (l ≤ l')] = Σ_i Mup[i, (e, f)] a_il a_il'
@@ -358,10 +358,10 @@ def _normal(H: Any, Gl: Any, Gq: Any, Gs: Any, m0: int, dq: int, pq: int, t: int
     q = 0
     for e in range(E):
         for f in range(e, E):
-            for l in range(k):
-                ce = kcol[e, l]
+            for lc in range(k):
+                ce = kcol[e, lc]
                 for l2 in range(k):
-                    v = T[q, ksym[l, l2]]
+                    v = T[q, ksym[lc, l2]]
                     cf = kcol[f, l2]
                     H[ce, cf] += v
                     if e != f:
@@ -369,9 +369,9 @@ def _normal(H: Any, Gl: Any, Gq: Any, Gs: Any, m0: int, dq: int, pq: int, t: int
             q += 1
 
 
-@njit(**_NB)
+@_jit
 def _chol_solve(L: Any, r: Any, out: Any) -> None:  # pragma: no cover - compiled
-    """out = (L Lᵀ)⁻¹ r for the lower factor L of :func:`_factor` (C order)."""
+    """(L Lᵀ)⁻¹ r into out, L the lower factor of :func:`_factor` (C order)."""
     n = r.shape[0]
     for i in range(n):  # L y = r (dot products on rows of L, 4 partial sums)
         a0 = 0.0
@@ -399,7 +399,7 @@ def _chol_solve(L: Any, r: Any, out: Any) -> None:  # pragma: no cover - compile
 # ============================================================================ cone algebra
 
 
-@njit(**_NB)
+@_jit
 def _min_eig(v: Any, m0: int, dq: int, pq: int, ds: int, ps: int, full: Any, unscale: Any,
              X: Any) -> float:  # pragma: no cover - compiled
     """Smallest 'eigenvalue' of v over all cones (inf if K is empty)."""
@@ -419,7 +419,7 @@ def _min_eig(v: Any, m0: int, dq: int, pq: int, ds: int, ps: int, full: Any, uns
     return out
 
 
-@njit(**_NB)
+@_jit
 def _scaling(s: Any, z: Any, m0: int, dq: int, pq: int, ds: int, ps: int, rows: Any,
              cols: Any, full: Any, unscale: Any, scl: Any, Kl: Any, Kq: Any, Ks: Any,
              lam: Any, sig: Any, X1: Any, X2: Any, L1: Any, L2: Any, Mw: Any,
@@ -455,13 +455,13 @@ def _scaling(s: Any, z: Any, m0: int, dq: int, pq: int, ds: int, ps: int, rows: 
             K[j, 0] = -wj * eta
         for j in range(1, dq):
             wj = -K[0, j] / eta
-            for l in range(1, dq):
-                wl = -K[0, l] / eta
-                K[j, l] = eta * ((1.0 if j == l else 0.0) + wj * wl / (1.0 + w0))
+            for lc in range(1, dq):
+                wl = -K[0, lc] / eta
+                K[j, lc] = eta * ((1.0 if j == lc else 0.0) + wj * wl / (1.0 + w0))
         for j in range(dq):
             acc = 0.0
-            for l in range(dq):
-                acc += K[j, l] * s[o + l]
+            for lc in range(dq):
+                acc += K[j, lc] * s[o + lc]
             lam[o + j] = acc
     t = ds * (ds + 1) // 2
     for i in range(ps):
@@ -502,18 +502,18 @@ def _scaling(s: Any, z: Any, m0: int, dq: int, pq: int, ds: int, ps: int, rows: 
     return True
 
 
-@njit(**_NB)
+@_jit
 def _apply_K(v: Any, out: Any, trans: bool, m0: int, dq: int, pq: int, t: int, ps: int,
              Kl: Any, Kq: Any, Ks: Any) -> None:  # pragma: no cover - compiled
-    """out = W⁻ᵀ v (trans=False) or W⁻¹ v (trans=True), block by block."""
+    """W⁻ᵀ v (trans=False) or W⁻¹ v (trans=True) into out, block by block."""
     for r in range(m0):
         out[r] = Kl[r] * v[r]
     for i in range(pq):
         o = m0 + i * dq
         for j in range(dq):
             acc = 0.0
-            for l in range(dq):
-                acc += Kq[i, j, l] * v[o + l]
+            for lc in range(dq):
+                acc += Kq[i, j, lc] * v[o + lc]
             out[o + j] = acc
     o0 = m0 + pq * dq
     for i in range(ps):
@@ -521,15 +521,15 @@ def _apply_K(v: Any, out: Any, trans: bool, m0: int, dq: int, pq: int, t: int, p
         for j in range(t):
             acc = 0.0
             if trans:
-                for l in range(t):
-                    acc += Ks[i, l, j] * v[o + l]
+                for lc in range(t):
+                    acc += Ks[i, lc, j] * v[o + lc]
             else:
-                for l in range(t):
-                    acc += Ks[i, j, l] * v[o + l]
+                for lc in range(t):
+                    acc += Ks[i, j, lc] * v[o + lc]
             out[o + j] = acc
 
 
-@njit(**_NB)
+@_jit
 def _gram(m0: int, dq: int, pq: int, t: int, ps: int, Kl: Any, Kq: Any, Ks: Any, Gl: Any,
           Gq: Any, Gs: Any) -> None:  # pragma: no cover - compiled
     """G = KᵀK per block (K = W⁻ᵀ)."""
@@ -552,11 +552,11 @@ def _gram(m0: int, dq: int, pq: int, t: int, ps: int, Kl: Any, Kq: Any, Ks: Any,
                 Gs[i, bb, a] = acc
 
 
-@njit(**_NB)
+@_jit
 def _jordan(u: Any, v: Any, out: Any, m0: int, dq: int, pq: int, ds: int, ps: int,
             rows: Any, cols: Any, full: Any, unscale: Any, scl: Any, X1: Any, X2: Any
             ) -> None:  # pragma: no cover - compiled
-    """out = u ∘ v (Jordan product of K)."""
+    """The Jordan product u ∘ v of K into out."""
     for r in range(m0):
         out[r] = u[r] * v[r]
     for i in range(pq):
@@ -581,10 +581,10 @@ def _jordan(u: Any, v: Any, out: Any, m0: int, dq: int, pq: int, ds: int, ps: in
             out[o + a] = 0.5 * acc * scl[a]
 
 
-@njit(**_NB)
+@_jit
 def _lam_solve(lam: Any, d: Any, out: Any, m0: int, dq: int, pq: int, ds: int, ps: int,
                rows: Any, cols: Any, sig: Any) -> None:  # pragma: no cover - compiled
-    """out = the u with λ ∘ u = d."""
+    """The u with λ ∘ u = d into out."""
     for r in range(m0):
         out[r] = d[r] / lam[r]
     for i in range(pq):
@@ -606,7 +606,7 @@ def _lam_solve(lam: Any, d: Any, out: Any, m0: int, dq: int, pq: int, ds: int, p
             out[o + a] = d[o + a] * 2.0 / (sig[i, rows[a]] + sig[i, cols[a]])
 
 
-@njit(**_NB)
+@_jit
 def _max_step(lam: Any, dv: Any, m0: int, dq: int, pq: int, ds: int, ps: int, full: Any,
               unscale: Any, sig: Any, X: Any, Y: Any, Z: Any
               ) -> float:  # pragma: no cover - compiled
@@ -655,7 +655,7 @@ def _max_step(lam: Any, dv: Any, m0: int, dq: int, pq: int, ds: int, ps: int, fu
     return worst
 
 
-@njit(**_NB)
+@_jit
 def _ratio(v: float, dv: float) -> float:  # pragma: no cover - compiled
     return -v / dv if dv < 0.0 else np.inf
 
@@ -663,7 +663,7 @@ def _ratio(v: float, dv: float) -> float:  # pragma: no cover - compiled
 # ============================================================================== the solver
 
 
-@njit(**_NB)
+@_jit
 def _factor(H: Any, reg: float) -> Any:  # pragma: no cover - compiled
     """Lower Cholesky factor of H + reg·max(1, max diag)·I (LAPACK dpotrf; H is modified).
 
@@ -677,17 +677,20 @@ def _factor(H: Any, reg: float) -> Any:  # pragma: no cover - compiled
         H[i, i] += reg * dmax
     try:
         return np.linalg.cholesky(H)
-    except Exception:  # noqa: BLE001 - numba raises LinAlgError for non-PD matrices
+    except Exception:  # numba raises LinAlgError for non-PD matrices
         return np.empty((0, 0))
 
 
-@njit(**_NB)
+@_jit
 def _ipm(c: Any, b: Any, dims: Any, tols: Any, rp: Any, rc: Any, rv: Any, kind: int,
          kS: Any, kcol: Any, ka: Any, x_out: Any, s_out: Any, z_out: Any, info: Any
          ) -> int:  # pragma: no cover - compiled
-    """One solve. dims = (m0, dq, pq, ds, ps, max_iter, refine_steps); tols = (gap_abs,
-    gap_rel, feas, infeas, step_fraction, regularisation). Returns the status code (index in
-    STATUSES) and writes x, s, z and info = (iterations, objective)."""
+    """One solve from the initial point to termination.
+
+    dims = (m0, dq, pq, ds, ps, max_iter, refine_steps); tols = (gap_abs, gap_rel, feas,
+    infeas, step_fraction, regularisation). Returns the status code (index in STATUSES) and
+    writes x, s, z and info = (iterations, objective).
+    """
     m0, dq, pq, ds, ps = dims[0], dims[1], dims[2], dims[3], dims[4]
     max_iter, nref = dims[5], dims[6]
     tol_abs, tol_rel, tol_feas, tol_inf, frac, reg = (tols[0], tols[1], tols[2], tols[3],
@@ -750,18 +753,18 @@ def _ipm(c: Any, b: Any, dims: Any, tols: Any, rp: Any, rc: Any, rv: Any, kind: 
     kt = kS.shape[0]
     koff = m0 if kind == 1 else m0 + pq * dq
     nbk, kk_ = ka.shape
-    ksym = np.empty((kk_, kk_), dtype=np.int64)  # packed index of the pair (l, l')
+    ksym = np.empty((kk_, kk_), dtype=np.int64)  # packed index of the pair (lc, l')
     q = 0
-    for l in range(kk_):
-        for l2 in range(l, kk_):
-            ksym[l, l2] = q
-            ksym[l2, l] = q
+    for lc in range(kk_):
+        for l2 in range(lc, kk_):
+            ksym[lc, l2] = q
+            ksym[l2, lc] = q
             q += 1
     kP = np.empty((nbk, q))
     for i in range(nbk):
-        for l in range(kk_):
-            for l2 in range(l, kk_):
-                kP[i, ksym[l, l2]] = ka[i, l] * ka[i, l2]
+        for lc in range(kk_):
+            for l2 in range(lc, kk_):
+                kP[i, ksym[lc, l2]] = ka[i, lc] * ka[i, l2]
     Cr = np.empty((n, max(E, 1) * kk_))
     used = np.full(n, -1, dtype=np.int64)
     glist = np.empty(n, dtype=np.int64)
@@ -797,12 +800,12 @@ def _ipm(c: Any, b: Any, dims: Any, tols: Any, rp: Any, rc: Any, rv: Any, kind: 
     for r in range(m):
         z[r] = -tmp_m[r]
     for w in (s, z):
-        a = _min_eig(w, m0, dq, pq, ds, ps, full, unscale, X1)
-        if not np.isfinite(a):
+        amin = _min_eig(w, m0, dq, pq, ds, ps, full, unscale, X1)
+        if not np.isfinite(amin):
             w[:] = e
-        elif a <= 0.0:
+        elif amin <= 0.0:
             for r in range(m):
-                w[r] += (1.0 - a) * e[r]
+                w[r] += (1.0 - amin) * e[r]
 
     tau = 1.0
     kappa = 1.0
@@ -989,7 +992,7 @@ def _ipm(c: Any, b: Any, dims: Any, tols: Any, rp: Any, rc: Any, rv: Any, kind: 
     return 4
 
 
-@njit(**_NB)
+@_jit
 def _ksolve(L: Any, px: Any, pzt: Any, refine: int, X: Any, Q: Any, tn: Any, tn2: Any,
             tm: Any, tm2: Any, m0: int, dq: int, pq: int, t: int, ps: int, Kl: Any, Kq: Any,
             Ks: Any, rp: Any, rc: Any, rv: Any, kind: int, koff: int, kt: int, kS: Any,

@@ -14,13 +14,21 @@ The disturbance ball is ``F = ρ u``, ``‖u‖ ≤ 1``.
   ``Q_i = Σ_l a_zil W_l``, row ``i`` holds for every ``‖u‖ ≤ 1`` iff (S-lemma, exact here) some
   ``ξ_i ≥ 0`` makes ``[[b_i − a_zi·z0 − ξ_i, −c_iᵀ/2], [−c_i/2, ξ_i I − Q_i]] ⪰ 0``.
 
-Both are conservative: affine ≤ quadratic ≤ exact. Backends: ``"clarabel"`` (default; sparse
-CSC data, pattern built once per problem size, values filled with numpy) or ``"ipm"``
-(:mod:`suf.conic_ipm`, a dense interior-point solver in numpy on the same data; any answer
-other than optimal / infeasible / unbounded is re-solved with Clarabel and counted in
-``info["fallbacks"]``). Both stop at the same tolerances (1e-9 gap and feasibility) and agree
-to ≤ 3e-8 relative on the bench; the IPM is not faster yet (numpy call overhead per
-iteration, see ``tools/bench_suf_conic.py``), so it is not the default.
+Both are conservative: affine ≤ quadratic ≤ exact. Backends (all stop at the same tolerances,
+1e-9 gap and feasibility):
+
+* ``"nb"`` (default): :mod:`suf.conic_nb`, the interior-point method compiled with numba, on
+  the structured data (sparse rest + the Kronecker rows ``a_zi``, see ``_structured``); a
+  solve is one call into compiled code. The kernel is compiled (or loaded from numba's cache)
+  in the constructor (:func:`suf.conic_nb.warmup`).
+* ``"ipm"``: :mod:`suf.conic_ipm`, the same method in numpy on dense data (the readable
+  reference; numpy call overhead makes it slower than Clarabel).
+* ``"clarabel"``: sparse CSC data, pattern built once per problem size.
+
+For ``"nb"`` and ``"ipm"`` any answer other than optimal / infeasible / unbounded is re-solved
+with Clarabel and counted in ``info["fallbacks"]``. Measured with ``tools/bench_suf_conic.py``
+(30 configurations, manipulation + prongs, 2 loaded cores): affine 0.8 ms (Clarabel 2.5 ms),
+quadratic 5.1 ms (Clarabel 15.9 ms); SUF values agree to ≤ 2e-8 relative.
 """
 
 from __future__ import annotations
@@ -175,13 +183,13 @@ class _ConicBase:
     Args:
         min_working_rows: smallest working set; the default is max(24, 2 k + 4) rows, k the
             null-space dimension. ``0`` disables the working set (all rows at once).
-        backend: ``"clarabel"`` (default) or ``"ipm"`` (:mod:`suf.conic_ipm`, Clarabel as
-            the fallback).
+        backend: ``"nb"`` (default, :mod:`suf.conic_nb`), ``"ipm"`` (:mod:`suf.conic_ipm`)
+            — both with Clarabel as the fallback — or ``"clarabel"``.
     """
 
     method = ""
 
-    def __init__(self, min_working_rows: int = 24, backend: str = "clarabel") -> None:
+    def __init__(self, min_working_rows: int = 24, backend: str = "nb") -> None:
         if backend not in BACKENDS:
             raise ValueError(f"backend: expected one of {', '.join(BACKENDS)}, got "
                              f"{backend!r}")

@@ -2,7 +2,8 @@
 
 Same sampling as ``python -m suf bench`` (seed, configurations redrawn while exact is not
 optimal). Prints median (IQR) per case, method and backend [ms, wall-clock per solve call,
-matrices given] and the largest relative difference of the SUF between backends;
+matrices given], the largest relative difference of the SUF to Clarabel's and the Clarabel
+fallbacks per backend (``nb``, ``ipm``);
 ``--json`` puts the figures on the last line.
 """
 
@@ -43,7 +44,7 @@ def _problems(scenario: str, prongs: bool, n: int, seed: int) -> list[SufProblem
 
 
 def run(n: int, seed: int) -> dict[str, Any]:
-    """{case: {method: {backend: {median, iqr}, "max_rel_diff": float}}}."""
+    """{case: {method: {backend: {median, iqr, fallbacks}, "max_rel_diff": {backend: float}}}}."""
     res: dict[str, Any] = {}
     for scenario, prongs in CASES:
         key = f"{scenario}{' + prongs' if prongs else ''}"
@@ -63,7 +64,8 @@ def run(n: int, seed: int) -> dict[str, Any]:
                                                      for r in out))}
                 sufs[backend] = np.array([r.suf_N for r in out])
             ref = np.maximum(np.abs(sufs["clarabel"]), 1e-12)
-            per["max_rel_diff"] = float(np.max(np.abs(sufs["ipm"] - sufs["clarabel"]) / ref))
+            per["max_rel_diff"] = {b: float(np.max(np.abs(sufs[b] - sufs["clarabel"]) / ref))
+                                   for b in BACKENDS if b != "clarabel"}
             res[key][cls.method] = per
     return res
 
@@ -73,13 +75,16 @@ def main(n: int, seed: int, as_json: bool) -> None:
     limit_blas_threads(1)
     res = run(n, seed)
     print(f"load average: {os.getloadavg()[0]:.2f}; {n} configurations per case, seed {seed}")
+    others = [b for b in BACKENDS if b != "clarabel"]
     print(f"{'case':<26}{'method':<11}" + "".join(f"{b + ' [ms]':>22}" for b in BACKENDS)
-          + f"{'max rel diff':>14}")
+          + "".join(f"{'rel diff ' + b:>15}" for b in others) + "  fallbacks")
     for key, per_case in res.items():
         for method, per in per_case.items():
             cells = "".join(f"{per[b]['median']:>11.3f} ({per[b]['iqr']:6.3f})  "
                             for b in BACKENDS)
-            print(f"{key:<26}{method:<11}{cells}{per['max_rel_diff']:>12.1e}")
+            diffs = "".join(f"{per['max_rel_diff'][b]:>15.1e}" for b in others)
+            fb = " ".join(str(per[b]["fallbacks"]) for b in others)
+            print(f"{key:<26}{method:<11}{cells}{diffs}  {fb}")
     if as_json:
         print(json.dumps(res))
 

@@ -1,0 +1,147 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_conic_ipm import _clarabel, _interior, _random_cones
+
+from suf import conic_nb
+from suf.conic_ipm import Cones, ConicIPM, _svec_indices
+from suf.conic_nb import ConicNB, KronPart, SparseRows
+from suf.models import load_model
+from suf.problem import ProblemBuilder
+from suf.robust import AffineSolver, QuadraticSolver, RobustRows, robust_rows
+
+
+def test_warmup_compiles_once():
+    assert conic_nb.warmup() >= 0.0
+    assert conic_nb.warmup() == 0.0
+
+
+def test_random_programs_match_the_numpy_ipm_and_clarabel():
+    rng = np.random.default_rng(11)
+    done = 0
+    while done < 30:
+        cones = _random_cones(rng)
+        m = cones.m
+        if m < 2:
+            continue
+        n = int(rng.integers(1, max(2, m // 2)))
+        A = rng.standard_normal((m, n))
+        b = A @ rng.standard_normal(n) + _interior(cones, rng)
+        c = -A.T @ _interior(cones, rng)
+        nb = ConicNB(n, cones).solve(c, A, b)
+        ref = ConicIPM(n, cones).solve(c, A, b)
+        cl = _clarabel(c, A, b, cones)
+        assert nb.status == ref.status == "optimal", cones
+        assert nb.obj == pytest.approx(ref.obj, rel=1e-7, abs=1e-8), cones
+        assert nb.obj == pytest.approx(cl.obj_val, rel=1e-6, abs=1e-7), cones
+        assert np.allclose(A @ nb.x + nb.s, b, atol=1e-6 * (1 + np.abs(b).max()))
+        assert np.allclose(A.T @ nb.z + c, 0.0, atol=1e-6 * (1 + np.abs(c).max()))
+        done += 1
+
+
+def test_infeasible_and_unbounded_are_detected():
+    A = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 0.0], [0.0, 0.0]])
+    b = np.array([-1.0, -1.0, 1.0, 0.0, 0.0])
+    sol = ConicNB(2, Cones(nonneg=2, soc_dim=3, n_soc=1)).solve(np.array([1.0, 1.0]), A, b)
+    assert sol.status == "infeasible"
+    assert b @ sol.z < 0
+    assert np.abs(A.T @ sol.z).max() <= 1e-6 * abs(b @ sol.z)
+    A = -np.eye(3)
+    A[0, 1] = 1.0
+    c = np.array([0.0, -1.0, 0.0])
+    sol = ConicNB(3, Cones(soc_dim=3, n_soc=1)).solve(c, A, np.zeros(3))
+    assert sol.status == "unbounded"
+    assert c @ sol.x < 0
+
+
+def test_psd_program_matches_a_known_value():
+    d = 3
+    r, cc, _ = _svec_indices(d)
+    t = r.size
+    tr = np.where(r == cc, 1.0, 0.0)
+    A = np.vstack([tr, -tr, -np.eye(t)])
+    b = np.r_[1.0, -1.0, np.zeros(t)]
+    c = -np.where(r == cc, 1.0, np.sqrt(2.0))
+    sol = ConicNB(t, Cones(nonneg=2, psd_dim=d, n_psd=1)).solve(c, A, b)
+    assert sol.status == "optimal"
+    assert -sol.obj == pytest.approx(3.0, rel=1e-8)
+
+
+def test_structured_data_equals_the_dense_matrix(scenario_problems):
+    """rest + Kronecker part of the SUF programs is the matrix Clarabel gets."""
+    _, _, _, prob = scenario_problems[-1]
+    rows = robust_rows(prob)
+    sub = RobustRows(rows.a_F[:20], rows.a_z[:20], rows.b[:20], True)
+    for cls in (AffineSolver, QuadraticSolver):
+        solver = cls(backend="nb")
+        A, b, _, n = solver._assemble(sub, prob.force_bound_N)
+        bs, rest, kron, n2 = solver._structured(sub, prob.force_bound_N)
+        assert n2 == n
+        assert np.array_equal(bs, b)
+        Ad = A.toarray()
+        x = np.random.default_rng(0).standard_normal(n)
+        # A x from the structured parts, through the compiled kernel's own mat-vec
+        y = np.empty(b.shape[0])
+        cones = solver._cones(20)
+        koff = cones.nonneg if kron.kind == "soc" else cones.nonneg + cones.soc_dim * cones.n_soc
+        conic_nb._matvec(x, y, rest.indptr, rest.indices, rest.data,
+                         conic_nb._KINDS[kron.kind], koff, kron.S.shape[0], kron.S,
+                         kron.cols, kron.a, np.empty(kron.S.shape[1]))
+        assert np.allclose(y, Ad @ x, rtol=1e-12, atol=1e-12)
+        q = np.zeros(n)
+        q[0] = -1.0
+        nb = ConicNB(n, cones)
+        s1 = nb.solve_structured(q, bs, rest, kron)
+        s2 = nb.solve(q, Ad, b)
+        assert s1.status == s2.status == "optimal"
+        assert s1.obj == pytest.approx(s2.obj, rel=1e-8)
+
+
+def test_suf_programs_match_clarabel(scenario_problems):
+    for name, _, _, prob in scenario_problems:
+        for cls in (AffineSolver, QuadraticSolver):
+            nb = cls().solve(prob)
+            ref = cls(backend="clarabel").solve(prob)
+            assert nb.info["backend"] == "nb"
+            assert nb.status == ref.status == "optimal", name
+            assert nb.suf_N == pytest.approx(ref.suf_N, rel=1e-6), (name, cls.method)
+            assert nb.info["fallbacks"] == 0, (name, cls.method)
+            assert float(nb.direction @ ref.direction) > 0.99, (name, cls.method)
+
+
+def test_suf_full_programs_match_clarabel(scenario_problems):
+    _, _, _, prob = scenario_problems[-1]
+    rows = robust_rows(prob)
+    sub = RobustRows(rows.a_F, rows.a_z, rows.b, True)
+    for cls in (AffineSolver, QuadraticSolver):
+        a = cls(backend="nb")._solve_rows(sub, prob.force_bound_N)
+        r = cls(backend="clarabel")._solve_rows(sub, prob.force_bound_N)
+        assert a.status == r.status == "optimal"
+        assert a.x[0] == pytest.approx(r.x[0], rel=1e-6)
+
+
+def test_suf_infeasible_with_nb(scenario_problems):
+    _, s, _, _ = scenario_problems[-1]
+    model = load_model(s.urdf)
+    b = ProblemBuilder(model, s.contacts, s.end_effector, 0.7,
+                       tau_max=np.full(model.nv - 6, 0.5))
+    prob = b.build(s.q)
+    for cls in (AffineSolver, QuadraticSolver):
+        res = cls(backend="nb").solve(prob)
+        assert res.status == "infeasible"
+        assert res.suf_N == 0.0
+        assert res.info["fallbacks"] == 0
+
+
+def test_bad_structure_raises():
+    nb = ConicNB(2, Cones(nonneg=1, soc_dim=3, n_soc=1))
+    rest = SparseRows.from_dense(np.ones((4, 2)))
+    with pytest.raises(ValueError, match="kron"):
+        nb.solve_structured(np.zeros(2), np.zeros(4), rest,
+                            KronPart("psd", np.ones((3, 1)), np.zeros((1, 1), np.int64),
+                                     np.ones((1, 1))))
+    with pytest.raises(ValueError, match="c, b, rest"):
+        nb.solve_structured(np.zeros(3), np.zeros(4), rest)
+    with pytest.raises(ValueError, match="A, b, c"):
+        nb.solve(np.zeros(2), np.zeros((3, 2)), np.zeros(3))

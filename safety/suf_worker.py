@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import threading
 import time
 from collections.abc import Sequence
@@ -149,15 +150,45 @@ class SufWorker:
                 next_t = time.monotonic()
 
 
-def _suf_process_main(robot: str, requests: Any, results: Any) -> None:
-    """Entry point of the SUF process: build the monitor, answer requests until ``None``."""
+def _die_with_parent() -> None:
+    """Ask the kernel to SIGTERM this process when its parent dies (Linux ``PR_SET_PDEATHSIG``).
+
+    A robot process killed with SIGKILL runs no exit handlers, so a daemon child would be
+    orphaned; this and the parent check in the request loop make the child exit instead.
+    """
+    try:
+        import ctypes
+        import signal
+
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        pr_set_pdeathsig = 1
+        libc.prctl(pr_set_pdeathsig, int(signal.SIGTERM), 0, 0, 0)
+    except (OSError, AttributeError):
+        pass  # not Linux: the parent check below still ends the process
+
+
+def _suf_process_main(robot: str, requests: Any, results: Any,
+                      parent_pid: int | None = None) -> None:
+    """Entry point of the SUF process: build the monitor, answer requests until ``None``.
+
+    Exits by itself when the parent process is gone (``parent_pid``: checked every second).
+    """
+    import os
+    import queue
+
+    _die_with_parent()
     from hal.description import load_description
     from suf.monitor import SufMonitor
     from wbc.model import build_model
 
     worker = SufWorker(SufMonitor(build_model(load_description(robot))))
     while True:
-        item = requests.get()
+        try:
+            item = requests.get(timeout=1.0)
+        except queue.Empty:
+            if parent_pid is not None and os.getppid() != parent_pid:
+                return
+            continue
         if item is None:
             return
         q, contacts, t_s = item
@@ -194,7 +225,8 @@ class SufProcessWorker:
         """Start the SUF process (idempotent)."""
         if self._proc is None:
             self._proc = self._ctx.Process(target=_suf_process_main, name="suf-worker",
-                                           args=(self.robot, self._req, self._res),
+                                           args=(self.robot, self._req, self._res,
+                                                 os.getpid()),
                                            daemon=True)
             self._proc.start()
 

@@ -104,7 +104,8 @@ class SimProcess:
         cmd = [sys.executable, "-m", "hal.sim", "--robot", str(args.robot),
                "--interface", args.interface, "--channel-prefix", args.channel_prefix,
                "--mode", args.sim_mode, "--rate", str(args.rate),
-               "--ready-file", str(self.ready), "--summary", str(self.summary_path)]
+               "--ready-file", str(self.ready), "--summary", str(self.summary_path),
+               "--exit-with-parent"]
         if args.scenario is not None:
             cmd += ["--scenario", str(args.scenario)]
         self.proc = subprocess.Popen(cmd, cwd=REPO)

@@ -150,23 +150,6 @@ class SufWorker:
                 next_t = time.monotonic()
 
 
-def _die_with_parent() -> None:
-    """Ask the kernel to SIGTERM this process when its parent dies (Linux ``PR_SET_PDEATHSIG``).
-
-    A robot process killed with SIGKILL runs no exit handlers, so a daemon child would be
-    orphaned; this and the parent check in the request loop make the child exit instead.
-    """
-    try:
-        import ctypes
-        import signal
-
-        libc = ctypes.CDLL("libc.so.6", use_errno=True)
-        pr_set_pdeathsig = 1
-        libc.prctl(pr_set_pdeathsig, int(signal.SIGTERM), 0, 0, 0)
-    except (OSError, AttributeError):
-        pass  # not Linux: the parent check below still ends the process
-
-
 def _suf_process_main(robot: str, requests: Any, results: Any,
                       parent_pid: int | None = None) -> None:
     """Entry point of the SUF process: build the monitor, answer requests until ``None``.
@@ -176,7 +159,9 @@ def _suf_process_main(robot: str, requests: Any, results: Any,
     import os
     import queue
 
-    _die_with_parent()
+    from hal.proc import die_with_parent
+
+    die_with_parent()  # a SIGKILLed robot process leaves no orphan (also: the check below)
     from hal.description import load_description
     from suf.monitor import SufMonitor
     from wbc.model import build_model

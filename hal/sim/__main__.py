@@ -52,6 +52,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="initial pose: standing, or resting on the prongs")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--summary", type=Path, default=None, help="write a JSON summary here")
+    p.add_argument("--exit-with-parent", action="store_true",
+                   help="stop (as on SIGTERM) when the process that started the bank dies")
     p.add_argument("--ready-file", type=Path, default=None,
                    help="touch this file once the buses are open")
     p.add_argument("-v", "--verbose", action="store_true")
@@ -119,6 +121,10 @@ def bank_config_from(args: argparse.Namespace, scenario: dict[str, Any],
 def main(argv: list[str] | None = None) -> int:
     """Run the bank until the duration is reached or a signal arrives."""
     args = parse_args(argv)
+    if args.exit_with_parent:
+        from hal.proc import die_with_parent
+
+        die_with_parent(signal.SIGTERM)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:

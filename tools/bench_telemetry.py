@@ -91,11 +91,11 @@ def within_noise(a: int, b: int) -> bool:
 
 
 def miss_verdicts(loop: Mapping[str, Mapping[str, Any]]) -> dict[str, str]:
-    """Each scenario's overruns against ``detached``: equal, different, or inconclusive.
+    """Each scenario's overruns against ``detached``: equal, fewer, different, inconclusive.
 
-    ``equal``: within Poisson noise (:func:`within_noise`). When they are not, and the
-    baselines disagree with themselves from one round to the next (``no_telemetry`` or
-    ``detached`` rounds not within Poisson noise of each other: the machine's own load
+    ``equal``: within Poisson noise (:func:`within_noise`); ``fewer``: below it. When more,
+    and the baselines disagree with themselves from one round to the next (``no_telemetry``
+    or ``detached`` rounds not within Poisson noise of each other: the machine's own load
     varies more than counting noise), the verdict is ``inconclusive``, else ``different``.
     """
     base = loop["detached"]["overruns"]
@@ -109,6 +109,8 @@ def miss_verdicts(loop: Mapping[str, Mapping[str, Any]]) -> dict[str, str]:
             continue
         if within_noise(s["overruns"], base):
             out[name] = "equal"
+        elif s["overruns"] < base:
+            out[name] = "fewer"
         else:
             out[name] = "inconclusive (baseline rounds disagree)" if noisy else "different"
     return out
@@ -557,7 +559,8 @@ def run_benchmark(args: argparse.Namespace) -> dict[str, Any]:
         "python": platform.python_version(),
         "params": {k: v for k, v in vars(args).items()
                    if k in ("rate", "duration", "work_us", "flood_n", "flood_rates", "ring",
-                             "rounds", "viewer_nice", "fifo", "gc_freeze")},
+                             "rounds", "viewer_nice", "fifo", "gc_freeze",
+                             "switch_interval_us")},
     }
     from importlib.metadata import version
 
@@ -566,6 +569,9 @@ def run_benchmark(args: argparse.Namespace) -> dict[str, Any]:
     if args.gc_freeze:
         gc.collect()
         gc.freeze()  # everything built so far leaves the collector's generations
+    if args.switch_interval_us > 0:
+        # How long a thread holding the GIL may keep it while the loop thread waits for it.
+        sys.setswitchinterval(args.switch_interval_us * 1e-6)
     with tempfile.TemporaryDirectory(prefix="prong-bench-tel-") as tmp:
         work = Path(tmp)
         raw: dict[str, list[dict[str, Any]]] = {name: [] for name in args.scenarios}
@@ -690,6 +696,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
                    help="run the loop thread under SCHED_FIFO at this priority (0: off)")
     p.add_argument("--gc-freeze", action="store_true",
                    help="gc.freeze() after start-up (what run_robot should do before its loop)")
+    p.add_argument("--switch-interval-us", type=float, default=0.0,
+                   help="sys.setswitchinterval for the loop's process [µs] (0: Python's 5000)")
     p.add_argument("--viewer-nice", type=int, default=10,
                    help="niceness of the viewer and probe processes (0: same as the loop)")
     p.add_argument("--quick", action="store_true", help="tiny sizes (figures not meaningful)")

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -150,12 +151,21 @@ def hold_cpu_latency(latency_us: int = 0, path: str = "/dev/cpu_dma_latency") ->
     return latency_us
 
 
-def setup_realtime(priority: int = 80, cpu: int | None = None) -> dict[str, object]:
+def setup_realtime(priority: int = 80, cpu: int | None = None,
+                   gil_switch_interval_us: float | None = 200.0) -> dict[str, object]:
     """Try SCHED_FIFO, CPU affinity, mlockall and a 0 µs CPU-latency request.
 
+    ``gil_switch_interval_us`` shortens how long another Python thread of this process (the
+    telemetry publisher, the operator server) may keep the interpreter lock while the loop
+    thread waits for it (Python's default is 5 ms, two periods at 400 Hz); None keeps it.
+    Measured with the viewer attached (tools/bench_telemetry.py, docs/telemetry.md): SCHED_FIFO
+    alone left 2.5× the detached misses, SCHED_FIFO with 200 µs none more.
     Reports what worked, per item (never raises).
     """
     report: dict[str, object] = {}
+    if gil_switch_interval_us is not None:
+        sys.setswitchinterval(gil_switch_interval_us * 1e-6)
+        report["gil_switch_interval_us"] = gil_switch_interval_us
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
         report["sched_fifo"] = priority

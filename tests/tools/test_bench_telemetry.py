@@ -47,5 +47,8 @@ def test_noise_verdicts():
              "stalled": {"overruns": 12, "overruns_per_round": [6, 6]}}
     assert miss_verdicts(quiet) == {"no_telemetry": "equal", "viewer": "different",
                                     "stalled": "equal"}
-    noisy = {**quiet, "detached": {"overruns": 70, "overruns_per_round": [5, 65]}}
-    assert miss_verdicts(noisy)["stalled"].startswith("inconclusive")
+    noisy = {**quiet, "detached": {"overruns": 20, "overruns_per_round": [2, 18]}}
+    assert miss_verdicts(noisy)["viewer"].startswith("inconclusive")
+    assert miss_verdicts(noisy)["stalled"] == "equal"
+    fewer = {**quiet, "viewer": {"overruns": 0, "overruns_per_round": [0, 0]}}
+    assert miss_verdicts(fewer)["viewer"] == "fewer"

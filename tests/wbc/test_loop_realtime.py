@@ -42,4 +42,4 @@ def test_setup_realtime_reports_every_item():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=60, check=True, cwd=Path(__file__).resolve().parents[2])
     report = json.loads(out.stdout.strip().splitlines()[-1])
-    assert set(report) >= {"sched_fifo", "mlockall", "cpu_dma_latency_us"}
+    assert set(report) >= {"sched_fifo", "mlockall", "cpu_dma_latency_us", "gil_switch_interval_us"}

@@ -25,3 +25,30 @@ def box_model(mass: float = 10.0, a: float = 0.3, b: float = 0.2) -> pin.Model:
     return model
 
 
+
+
+def bruteforce_static_feasible(Jc: np.ndarray, Je: np.ndarray, g: np.ndarray,
+                               tau_max: np.ndarray, mu: float, F: np.ndarray) -> bool:
+    """The independent oracle: is there (τ, λ) holding the robot against F? (scipy HiGHS LP).
+
+    Statics ``g = Bτ + Jcᵀλ + Jeᵀ F`` (actuated joints after the 6 base rows), friction
+    pyramids ``|λx|, |λy| ≤ (√2/2) μ λz`` per contact, ``|τ| ≤ τ_max``; Jc (3k × nv) and
+    Je (3 × nv) world-aligned, F [N] applied by the environment on the robot.
+    """
+    from scipy.optimize import linprog
+
+    nt, m = Jc.shape[1] - 6, Jc.shape[0]
+    B = np.vstack([np.zeros((6, nt)), np.eye(nt)])
+    c = np.sqrt(2) / 2 * mu
+    rows = []
+    for i in range(m // 3):
+        for ax in (0, 1):
+            for sg in (1, -1):
+                r = np.zeros(nt + m)
+                r[nt + 3 * i + ax] = sg
+                r[nt + 3 * i + 2] = -c
+                rows.append(r)
+    bounds = [(-t, t) for t in tau_max] + [(None, None)] * m
+    res = linprog(np.zeros(nt + m), A_ub=np.array(rows), b_ub=np.zeros(len(rows)),
+                  A_eq=np.hstack([B, Jc.T]), b_eq=g - Je.T @ F, bounds=bounds, method="highs")
+    return bool(res.status == 0)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
-from scipy.optimize import linprog
+from _suf_models import bruteforce_static_feasible
 
 from hal.description import load_description
 from suf import ExactSolver
@@ -75,21 +75,7 @@ def _oracle_feasible(rm, q: np.ndarray, contacts, F: np.ndarray) -> bool:
                     for f in fids])
     Je = pin.getFrameJacobian(model, data, rm.base_frame_id, pin.LOCAL_WORLD_ALIGNED)[:3]
     g = pin.computeGeneralizedGravity(model, data, q)
-    nt, m = model.nv - 6, Jc.shape[0]
-    B = np.vstack([np.zeros((6, nt)), np.eye(nt)])
-    c = np.sqrt(2) / 2 * rm.desc.friction
-    rows = []
-    for i in range(len(fids)):
-        for ax in (0, 1):
-            for sg in (1, -1):
-                r = np.zeros(nt + m)
-                r[nt + 3 * i + ax] = sg
-                r[nt + 3 * i + 2] = -c
-                rows.append(r)
-    bounds = [(-t, t) for t in rm.tau_max_Nm] + [(None, None)] * m
-    res = linprog(np.zeros(nt + m), A_ub=np.array(rows), b_ub=np.zeros(len(rows)),
-                  A_eq=np.hstack([B, Jc.T]), b_eq=g - Je.T @ F, bounds=bounds, method="highs")
-    return res.status == 0
+    return bruteforce_static_feasible(Jc, Je, g, rm.tau_max_Nm, rm.desc.friction, F)
 
 
 def _assert_oracle(rm, q, contacts, res) -> None:

@@ -3,8 +3,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
-from _suf_models import G0, box_model
-from scipy.optimize import linprog
+from _suf_models import G0, box_model, bruteforce_static_feasible
 
 from suf import (
     AffineSolver,
@@ -83,24 +82,7 @@ def _independent_feasible(s, F: np.ndarray, mu: float) -> bool:
     Je = pin.getFrameJacobian(model, data, model.getFrameId(s.end_effector),
                               pin.LOCAL_WORLD_ALIGNED)[:3]
     h = pin.computeGeneralizedGravity(model, data, s.q)
-    nv, nt, m = model.nv, model.nv - 6, Jc.shape[0]
-    B = np.vstack([np.zeros((6, nt)), np.eye(nt)])
-    W = np.hstack([B, Jc.T])
-    c = np.sqrt(2) / 2 * mu
-    rows = []
-    for i in range(len(fids)):
-        for ax in (0, 1):
-            for sg in (1, -1):
-                r = np.zeros(nt + m)
-                r[nt + 3 * i + ax] = sg
-                r[nt + 3 * i + 2] = -c
-                rows.append(r)
-    tau_max = model.effortLimit[6:]
-    bounds = [(-t, t) for t in tau_max] + [(None, None)] * m
-    res = linprog(np.zeros(nt + m), A_ub=np.array(rows), b_ub=np.zeros(len(rows)),
-                  A_eq=W, b_eq=h - Je.T @ F, bounds=bounds, method="highs")
-    assert nv == W.shape[0]
-    return res.status == 0
+    return bruteforce_static_feasible(Jc, Je, h, model.effortLimit[6:], mu, F)
 
 
 def test_exact_agrees_with_bruteforce_feasibility(scenario_problems):

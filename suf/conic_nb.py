@@ -56,7 +56,7 @@ REGULARISATION = 1e-13
 #: Iterative-refinement steps after each Newton solve (on the unregularised system).
 REFINE_STEPS = 1
 
-_jit = njit(cache=True, fastmath=False, nogil=True)
+_jit = njit(cache=True, fastmath={"reassoc", "contract"}, nogil=True)
 
 
 @dataclass(frozen=True)
@@ -94,6 +94,24 @@ class KronPart:
     S: FloatArray
     cols: IntArray
     a: FloatArray
+
+
+def dense_matrix(cones: Cones, n: int, rest: SparseRows, kron: KronPart | None = None
+                 ) -> FloatArray:
+    """The dense (m, n) matrix ``A = rest + kron`` (a numpy reference, for checks)."""
+    m = cones.m
+    A = np.zeros((m, n))
+    rows = np.repeat(np.arange(m), np.diff(rest.indptr))
+    np.add.at(A, (rows, rest.indices), rest.data)
+    if kron is not None:
+        t, koff = ((cones.soc_dim, cones.nonneg) if kron.kind == "soc"
+                   else (cones.psd_svec, cones.nonneg + cones.soc_dim * cones.n_soc))
+        for i in range(kron.a.shape[0]):
+            blk = A[koff + i * t:koff + (i + 1) * t]
+            for e in range(kron.S.shape[1]):
+                np.add.at(blk, (slice(None), kron.cols[e]),
+                          np.outer(kron.S[:, e], kron.a[i]))
+    return A
 
 
 # =================================================================== small dense kernels
@@ -212,8 +230,14 @@ def _mat(u: Any, o: int, full: Any, unscale: Any, X: Any) -> None:  # pragma: no
 
 @_jit
 def _matvec(x: Any, out: Any, rp: Any, rc: Any, rv: Any, kind: int, koff: int, kt: int,
-            kS: Any, kcol: Any, ka: Any, Y: Any) -> None:  # pragma: no cover - compiled
-    """A x into out (rest part, then the Kronecker rows)."""
+            sptr: Any, srow: Any, sval: Any, kaT: Any, off: int, Y: Any
+            ) -> None:  # pragma: no cover - compiled
+    """A x into out (rest part, then the Kronecker rows; x in the internal column order).
+
+    Kronecker part: ``Y[e, i] = a_i · x_e`` (``x_e`` slot e's k variables) for all blocks at
+    once (inner loops over the blocks, ``kaT`` = aᵀ), then row ``o_i + r`` gets
+    ``Σ_e S[r, e] Y[e, i]``.
+    """
     m = out.shape[0]
     for r in range(m):
         acc = 0.0
@@ -222,26 +246,39 @@ def _matvec(x: Any, out: Any, rp: Any, rc: Any, rv: Any, kind: int, koff: int, k
         out[r] = acc
     if kind == 0:
         return
-    nb, k = ka.shape
-    E = kS.shape[1]
-    for i in range(nb):
-        for e in range(E):
-            acc = 0.0
-            for lc in range(k):
-                acc += ka[i, lc] * x[kcol[e, lc]]
-            Y[e] = acc
-        o = koff + i * kt
-        for r in range(kt):
-            acc = 0.0
-            for e in range(E):
-                acc += kS[r, e] * Y[e]
-            out[o + r] += acc
+    k, nb = kaT.shape
+    E = sptr.shape[0] - 1
+    for e in range(E):
+        base = off + e * k
+        for i in range(nb):
+            Y[e, i] = 0.0
+        lc = 0
+        while lc + 3 < k:
+            x0 = x[base + lc]
+            x1 = x[base + lc + 1]
+            x2 = x[base + lc + 2]
+            x3 = x[base + lc + 3]
+            for i in range(nb):
+                Y[e, i] += (x0 * kaT[lc, i] + x1 * kaT[lc + 1, i]) \
+                    + (x2 * kaT[lc + 2, i] + x3 * kaT[lc + 3, i])
+            lc += 4
+        while lc < k:
+            x0 = x[base + lc]
+            for i in range(nb):
+                Y[e, i] += x0 * kaT[lc, i]
+            lc += 1
+        for p in range(sptr[e], sptr[e + 1]):
+            o = koff + srow[p]
+            v = sval[p]
+            for i in range(nb):
+                out[o + i * kt] += v * Y[e, i]
 
 
 @_jit
 def _rmatvec(y: Any, out: Any, rp: Any, rc: Any, rv: Any, kind: int, koff: int, kt: int,
-             kS: Any, kcol: Any, ka: Any, Y: Any) -> None:  # pragma: no cover - compiled
-    """Aᵀ y into out."""
+             sptr: Any, srow: Any, sval: Any, kaT: Any, off: int, Y: Any
+             ) -> None:  # pragma: no cover - compiled
+    """Aᵀ y into out (internal column order; Y (E, blocks) work array)."""
     out[:] = 0.0
     m = y.shape[0]
     for r in range(m):
@@ -251,27 +288,34 @@ def _rmatvec(y: Any, out: Any, rp: Any, rc: Any, rv: Any, kind: int, koff: int, 
                 out[rc[p]] += rv[p] * yr
     if kind == 0:
         return
-    nb, k = ka.shape
-    E = kS.shape[1]
-    for i in range(nb):
-        o = koff + i * kt
-        for e in range(E):
+    k, nb = kaT.shape
+    E = sptr.shape[0] - 1
+    for e in range(E):
+        for i in range(nb):
+            Y[e, i] = 0.0
+        for p in range(sptr[e], sptr[e + 1]):
+            o = koff + srow[p]
+            v = sval[p]
+            for i in range(nb):
+                Y[e, i] += v * y[o + i * kt]
+        base = off + e * k
+        for lc in range(k):
             acc = 0.0
-            for r in range(kt):
-                acc += kS[r, e] * y[o + r]
-            Y[e] = acc
-        for e in range(E):
-            ye = Y[e]
-            for lc in range(k):
-                out[kcol[e, lc]] += ye * ka[i, lc]
+            for i in range(nb):
+                acc += Y[e, i] * kaT[lc, i]
+            out[base + lc] += acc
 
 
 @_jit
 def _normal(H: Any, Gl: Any, Gq: Any, Gs: Any, m0: int, dq: int, pq: int, t: int, ps: int,
-            rp: Any, rc: Any, rv: Any, kind: int, kS: Any, kcol: Any, ka: Any, kP: Any,
-            ksym: Any, GS: Any, Mup: Any, Cr: Any, used: Any, glist: Any
-            ) -> None:  # pragma: no cover - compiled
-    """H = Σ_blocks A_blkᵀ G_blk A_blk (full symmetric), G the block scalings' WᵀW inverse."""
+            rp: Any, rc: Any, rv: Any, kind: int, sptr: Any, srow: Any, sval: Any, ka: Any,
+            off: int, kP: Any, ksym: Any, MT: Any, T: Any, Cr: Any, used: Any, glist: Any,
+            w: Any) -> None:  # pragma: no cover - compiled
+    """Lower triangle of H = Σ_blocks A_blkᵀ G_blk A_blk (G = the block scalings' KᵀK).
+
+    The upper triangle is left zero (the factorisation reads only the lower one). Columns in
+    the internal order: the Kronecker variables last, slot by slot (``off + e k + l``).
+    """
     H[:, :] = 0.0
     # rest part: nonnegative rows (1 × 1 blocks), SOC blocks, PSD blocks
     for r in range(m0):
@@ -280,7 +324,9 @@ def _normal(H: Any, Gl: Any, Gq: Any, Gs: Any, m0: int, dq: int, pq: int, t: int
             v1 = g * rv[p1]
             c1 = rc[p1]
             for p2 in range(rp[r], rp[r + 1]):
-                H[c1, rc[p2]] += v1 * rv[p2]
+                c2 = rc[p2]
+                if c2 <= c1:
+                    H[c1, c2] += v1 * rv[p2]
     for blk in range(pq + ps):
         if blk < pq:
             o = m0 + blk * dq
@@ -296,32 +342,31 @@ def _normal(H: Any, Gl: Any, Gq: Any, Gs: Any, m0: int, dq: int, pq: int, t: int
                     g = Gq[blk, r1, r2] if blk < pq else Gs[blk - pq, r1, r2]
                     g *= v1
                     for p2 in range(rp[o + r2], rp[o + r2 + 1]):
-                        H[c1, rc[p2]] += g * rv[p2]
+                        c2 = rc[p2]
+                        if c2 <= c1:
+                            H[c1, c2] += g * rv[p2]
     if kind == 0:
         return
     nb, k = ka.shape
-    kt, E = kS.shape
+    E = sptr.shape[0] - 1
+    kt = t if kind == 2 else dq
     koff = m0 if kind == 1 else m0 + pq * dq
     nused = 0
     for i in range(nb):
-        # GS = G_i S (kt × E); Mup[i, (e ≤ f)] = (Sᵀ G_i S)[e, f]
-        for r in range(kt):
-            for e in range(E):
-                acc = 0.0
-                for r2 in range(kt):
-                    g = Gq[i, r, r2] if kind == 1 else Gs[i, r, r2]
-                    acc += g * kS[r2, e]
-                GS[r, e] = acc
+        # MT[(e ≥ f), i] = (Sᵀ G_i S)[e, f] (S sparse by columns)
         q = 0
         for e in range(E):
-            for f in range(e, E):
+            for f in range(e + 1):
                 acc = 0.0
-                for r in range(kt):
-                    acc += kS[r, e] * GS[r, f]
-                Mup[i, q] = acc
+                for pe in range(sptr[e], sptr[e + 1]):
+                    re = srow[pe]
+                    for pf in range(sptr[f], sptr[f + 1]):
+                        g = Gq[i, re, srow[pf]] if kind == 1 else Gs[i, re, srow[pf]]
+                        acc += sval[pe] * g * sval[pf]
+                MT[q, i] = acc
                 q += 1
-        # cross terms with the rest part's nonzeros in this block: Cr[g, (e, lc)] accumulates
-        # (Σ_r v_rg GS[r, e]) a_il for the rest columns g that occur in Kronecker blocks
+        # cross terms with the rest part's nonzeros in this block: Cr[u, e k + l] accumulates
+        # (Sᵀ G_i u_g)[e] a_il for the rest columns g (slot u) that occur in Kronecker blocks
         o = koff + i * kt
         for r in range(kt):
             for p1 in range(rp[o + r], rp[o + r + 1]):
@@ -334,38 +379,59 @@ def _normal(H: Any, Gl: Any, Gq: Any, Gs: Any, m0: int, dq: int, pq: int, t: int
                 u = used[g1]
                 v1 = rv[p1]
                 for e in range(E):
-                    w = v1 * GS[r, e]
-                    for lc in range(k):
-                        Cr[u, e * k + lc] += w * ka[i, lc]
+                    acc = 0.0
+                    for pe in range(sptr[e], sptr[e + 1]):
+                        g = Gq[i, srow[pe], r] if kind == 1 else Gs[i, srow[pe], r]
+                        acc += sval[pe] * g
+                    w[e] = v1 * acc
+                for e in range(E):
+                    we = w[e]
+                    if we != 0.0:
+                        base = e * k
+                        for lc in range(k):
+                            Cr[u, base + lc] += we * ka[i, lc]
     for u in range(nused):
         g1 = glist[u]
         used[g1] = -1
-        for e in range(E):
-            for lc in range(k):
-                val = Cr[u, e * k + lc]
-                c2 = kcol[e, lc]
-                H[g1, c2] += val
+        for j in range(E * k):
+            val = Cr[u, j]
+            c2 = off + j
+            if c2 > g1:
                 H[c2, g1] += val
-    # Kronecker × Kronecker: T[(e, f), (l ≤ l')] = Σ_i Mup[i, (e, f)] a_il a_il'
-    nq = Mup.shape[1]
-    nsym = kP.shape[1]
-    T = np.zeros((nq, nsym))
-    for i in range(nb):
+            elif c2 < g1:
+                H[g1, c2] += val
+            else:
+                H[g1, g1] += 2.0 * val
+    # Kronecker × Kronecker: T[(e ≥ f), (l ≤ l')] = Σ_i MT[(e, f), i] a_il a_il', four
+    # blocks at a time (one load and store of T per four products)
+    nq, nsym = T.shape
+    T[:, :] = 0.0
+    i = 0
+    while i + 3 < nb:
         for q in range(nq):
-            mq = Mup[i, q]
+            m_0 = MT[q, i]
+            m_1 = MT[q, i + 1]
+            m_2 = MT[q, i + 2]
+            m_3 = MT[q, i + 3]
             for j in range(nsym):
-                T[q, j] += mq * kP[i, j]
+                T[q, j] += (m_0 * kP[i, j] + m_1 * kP[i + 1, j]) \
+                    + (m_2 * kP[i + 2, j] + m_3 * kP[i + 3, j])
+        i += 4
+    while i < nb:
+        for q in range(nq):
+            m_0 = MT[q, i]
+            for j in range(nsym):
+                T[q, j] += m_0 * kP[i, j]
+        i += 1
     q = 0
     for e in range(E):
-        for f in range(e, E):
+        for f in range(e + 1):
             for lc in range(k):
-                ce = kcol[e, lc]
-                for l2 in range(k):
-                    v = T[q, ksym[lc, l2]]
-                    cf = kcol[f, l2]
-                    H[ce, cf] += v
-                    if e != f:
-                        H[cf, ce] += v
+                row = off + e * k + lc
+                col = off + f * k
+                lmax = lc + 1 if e == f else k
+                for l2 in range(lmax):
+                    H[row, col + l2] += T[q, ksym[lc, l2]]
             q += 1
 
 
@@ -682,7 +748,14 @@ def _factor(H: Any, reg: float) -> Any:  # pragma: no cover - compiled
 
 
 @_jit
-def _ipm(c: Any, b: Any, dims: Any, tols: Any, rp: Any, rc: Any, rv: Any, kind: int,
+def _unpermute(x: Any, perm: Any, scale: float, out: Any) -> None:  # pragma: no cover
+    """out[perm[j]] = scale · x[j] (internal column order → the caller's)."""
+    for j in range(x.shape[0]):
+        out[perm[j]] = scale * x[j]
+
+
+@_jit
+def _ipm(c0: Any, b: Any, dims: Any, tols: Any, rp: Any, rc0: Any, rv: Any, kind: int,
          kS: Any, kcol: Any, ka: Any, x_out: Any, s_out: Any, z_out: Any, info: Any
          ) -> int:  # pragma: no cover - compiled
     """One solve from the initial point to termination.
@@ -695,7 +768,7 @@ def _ipm(c: Any, b: Any, dims: Any, tols: Any, rp: Any, rc: Any, rv: Any, kind: 
     max_iter, nref = dims[5], dims[6]
     tol_abs, tol_rel, tol_feas, tol_inf, frac, reg = (tols[0], tols[1], tols[2], tols[3],
                                                       tols[4], tols[5])
-    n = c.shape[0]
+    n = c0.shape[0]
     m = b.shape[0]
     t = ds * (ds + 1) // 2
     nu = m0 + pq + ds * ps
@@ -748,11 +821,50 @@ def _ipm(c: Any, b: Any, dims: Any, tols: Any, rp: Any, rc: Any, rv: Any, kind: 
     Mw = np.empty((ds, ds))
     U = np.empty((ds, ds))
     Ri = np.empty((ds, ds))
-    E = kS.shape[1]
-    Yk = np.empty(max(E, 1))
+    # Kronecker part: S by columns, the variables permuted so that the Kronecker columns come
+    # last in slot order (internal column j = original perm[j]); rest columns renumbered
     kt = kS.shape[0]
     koff = m0 if kind == 1 else m0 + pq * dq
     nbk, kk_ = ka.shape
+    E = kS.shape[1] if kind != 0 else 0
+    sptr = np.zeros(E + 1, dtype=np.int64)
+    for ee in range(E):
+        cnt = 0
+        for r in range(kt):
+            if kS[r, ee] != 0.0:
+                cnt += 1
+        sptr[ee + 1] = sptr[ee] + cnt
+    srow = np.empty(sptr[E], dtype=np.int64)
+    sval = np.empty(sptr[E])
+    for ee in range(E):
+        p = sptr[ee]
+        for r in range(kt):
+            if kS[r, ee] != 0.0:
+                srow[p] = r
+                sval[p] = kS[r, ee]
+                p += 1
+    perm = np.empty(n, dtype=np.int64)
+    iperm = np.full(n, -1, dtype=np.int64)
+    off = n - E * kk_
+    for ee in range(E):
+        for lc in range(kk_):
+            cc = kcol[ee, lc]
+            if cc < 0 or cc >= n or iperm[cc] >= 0:
+                return -1
+            iperm[cc] = off + ee * kk_ + lc
+    j = 0
+    for cc in range(n):
+        if iperm[cc] < 0:
+            iperm[cc] = j
+            j += 1
+    for cc in range(n):
+        perm[iperm[cc]] = cc
+    rc = np.empty_like(rc0)
+    for p in range(rc0.shape[0]):
+        rc[p] = iperm[rc0[p]]
+    c = np.empty(n)
+    for cc in range(n):
+        c[cc] = c0[perm[cc]]
     ksym = np.empty((kk_, kk_), dtype=np.int64)  # packed index of the pair (lc, l')
     q = 0
     for lc in range(kk_):
@@ -765,11 +877,15 @@ def _ipm(c: Any, b: Any, dims: Any, tols: Any, rp: Any, rc: Any, rv: Any, kind: 
         for lc in range(kk_):
             for l2 in range(lc, kk_):
                 kP[i, ksym[lc, l2]] = ka[i, lc] * ka[i, l2]
+    nq = E * (E + 1) // 2
+    MT = np.empty((nq, nbk))
+    T = np.empty((nq, q))
     Cr = np.empty((n, max(E, 1) * kk_))
     used = np.full(n, -1, dtype=np.int64)
     glist = np.empty(n, dtype=np.int64)
-    GS = np.empty((max(kt, 1), max(E, 1)))
-    Mup = np.zeros((nbk, E * (E + 1) // 2))
+    wE = np.empty(max(E, 1))
+    kaT = np.ascontiguousarray(ka.T)
+    Yk = np.empty((E, nbk))
     H = np.empty((n, n))
     x = np.empty(n)
     s = np.empty(m)
@@ -782,21 +898,21 @@ def _ipm(c: Any, b: Any, dims: Any, tols: Any, rp: Any, rc: Any, rv: Any, kind: 
     info[1] = np.nan
 
     # ---- initial point: x = argmin ‖Ax − b‖, s = b − Ax, z = −A(AᵀA)⁻¹c, shifted into K
-    _normal(H, Gl, Gq, Gs, m0, dq, pq, t, ps, rp, rc, rv, kind, kS, kcol, ka, kP, ksym, GS,
-            Mup, Cr, used, glist)
+    _normal(H, Gl, Gq, Gs, m0, dq, pq, t, ps, rp, rc, rv, kind, sptr, srow, sval, ka, off,
+            kP, ksym, MT, T, Cr, used, glist, wE)
     L = _factor(H, 1e-12)
     if L.shape[0] == 0:
         x_out[:] = np.nan
         s_out[:] = np.nan
         z_out[:] = np.nan
         return 4
-    _rmatvec(b, tmp_n, rp, rc, rv, kind, koff, kt, kS, kcol, ka, Yk)
+    _rmatvec(b, tmp_n, rp, rc, rv, kind, koff, kt, sptr, srow, sval, kaT, off, Yk)
     _chol_solve(L, tmp_n, x)
-    _matvec(x, tmp_m, rp, rc, rv, kind, koff, kt, kS, kcol, ka, Yk)
+    _matvec(x, tmp_m, rp, rc, rv, kind, koff, kt, sptr, srow, sval, kaT, off, Yk)
     for r in range(m):
         s[r] = b[r] - tmp_m[r]
     _chol_solve(L, c, tmp_n)
-    _matvec(tmp_n, tmp_m, rp, rc, rv, kind, koff, kt, kS, kcol, ka, Yk)
+    _matvec(tmp_n, tmp_m, rp, rc, rv, kind, koff, kt, sptr, srow, sval, kaT, off, Yk)
     for r in range(m):
         z[r] = -tmp_m[r]
     for w in (s, z):
@@ -834,7 +950,7 @@ def _ipm(c: Any, b: Any, dims: Any, tols: Any, rp: Any, rc: Any, rv: Any, kind: 
     px = np.empty(n)
     pz = np.empty(m)
     while True:
-        _matvec(x, Ax, rp, rc, rv, kind, koff, kt, kS, kcol, ka, Yk)
+        _matvec(x, Ax, rp, rc, rv, kind, koff, kt, sptr, srow, sval, kaT, off, Yk)
         cx = 0.0
         for j in range(n):
             cx += c[j] * x[j]
@@ -850,7 +966,7 @@ def _ipm(c: Any, b: Any, dims: Any, tols: Any, rp: Any, rc: Any, rv: Any, kind: 
             break
         if it == 0:
             mu0 = min(mu0, mu)
-        _rmatvec(z, Atz, rp, rc, rv, kind, koff, kt, kS, kcol, ka, Yk)
+        _rmatvec(z, Atz, rp, rc, rv, kind, koff, kt, sptr, srow, sval, kaT, off, Yk)
         for j in range(n):
             rx[j] = -Atz[j] - c[j] * tau
         pcost = cx / tau
@@ -864,7 +980,7 @@ def _ipm(c: Any, b: Any, dims: Any, tols: Any, rp: Any, rc: Any, rv: Any, kind: 
             nz_ = np.abs(z).max() / tau if m else 0.0
             if (pres <= tol_feas * max(1.0, nb_ + nx + ns_)
                     and dres <= tol_feas * max(1.0, nc_ + nx + nz_)):
-                x_out[:] = x / tau
+                _unpermute(x, perm, 1.0 / tau, x_out)
                 s_out[:] = s / tau
                 z_out[:] = z / tau
                 info[0] = it
@@ -874,7 +990,7 @@ def _ipm(c: Any, b: Any, dims: Any, tols: Any, rp: Any, rc: Any, rv: Any, kind: 
             zn = np.abs(z).max() if m else 0.0
             if bz < 0.0 and zn > 0.0 and -bz / zn > tol_inf \
                     and (np.abs(Atz).max() if n else 0.0) <= tol_inf * -bz:
-                x_out[:] = x / zn
+                _unpermute(x, perm, 1.0 / zn, x_out)
                 s_out[:] = s / zn
                 z_out[:] = z / zn
                 info[0] = it
@@ -884,13 +1000,13 @@ def _ipm(c: Any, b: Any, dims: Any, tols: Any, rp: Any, rc: Any, rv: Any, kind: 
                 for r in range(m):
                     tmp_m[r] = abs(Ax[r] + s[r])
                 if (tmp_m.max() if m else 0.0) <= tol_inf * -cx:
-                    x_out[:] = x / xn
+                    _unpermute(x, perm, 1.0 / xn, x_out)
                     s_out[:] = s / xn
                     z_out[:] = z / xn
                     info[0] = it
                     return 2
         if it >= max_iter:
-            x_out[:] = x / tau
+            _unpermute(x, perm, 1.0 / tau, x_out)
             s_out[:] = s / tau
             z_out[:] = z / tau
             info[0] = it
@@ -905,8 +1021,8 @@ def _ipm(c: Any, b: Any, dims: Any, tols: Any, rp: Any, rc: Any, rv: Any, kind: 
         _apply_K(b, bt, False, m0, dq, pq, t, ps, Kl, Kq, Ks)
         _apply_K(rz, Krz, False, m0, dq, pq, t, ps, Kl, Kq, Ks)
         _gram(m0, dq, pq, t, ps, Kl, Kq, Ks, Gl, Gq, Gs)
-        _normal(H, Gl, Gq, Gs, m0, dq, pq, t, ps, rp, rc, rv, kind, kS, kcol, ka, kP, ksym,
-                GS, Mup, Cr, used, glist)
+        _normal(H, Gl, Gq, Gs, m0, dq, pq, t, ps, rp, rc, rv, kind, sptr, srow, sval, ka,
+                off, kP, ksym, MT, T, Cr, used, glist, wE)
         L = _factor(H, reg)
         if L.shape[0] == 0:
             break
@@ -914,11 +1030,11 @@ def _ipm(c: Any, b: Any, dims: Any, tols: Any, rp: Any, rc: Any, rv: Any, kind: 
         for j in range(n):
             px[j] = -c[j]
         _ksolve(L, px, bt, refine, X0, Q0, tmp_n, tmp_n2, tmp_m, tmp_m2, m0, dq, pq, t, ps,
-                Kl, Kq, Ks, rp, rc, rv, kind, koff, kt, kS, kcol, ka, Yk)
+                Kl, Kq, Ks, rp, rc, rv, kind, koff, kt, sptr, srow, sval, kaT, off, Yk)
         for r in range(m):
             pz[r] = lam[r] - Krz[r]
         _ksolve(L, rx, pz, refine, X1v, Q1, tmp_n, tmp_n2, tmp_m, tmp_m2, m0, dq, pq, t, ps,
-                Kl, Kq, Ks, rp, rc, rv, kind, koff, kt, kS, kcol, ka, Yk)
+                Kl, Kq, Ks, rp, rc, rv, kind, koff, kt, sptr, srow, sval, kaT, off, Yk)
         cx2 = 0.0
         cx1 = 0.0
         for j in range(n):
@@ -954,7 +1070,7 @@ def _ipm(c: Any, b: Any, dims: Any, tols: Any, rp: Any, rc: Any, rv: Any, kind: 
         for r in range(m):
             pz[r] = wv[r] - g * Krz[r]
         _ksolve(L, px, pz, refine, X1v, Q1, tmp_n, tmp_n2, tmp_m, tmp_m2, m0, dq, pq, t, ps,
-                Kl, Kq, Ks, rp, rc, rv, kind, koff, kt, kS, kcol, ka, Yk)
+                Kl, Kq, Ks, rp, rc, rv, kind, koff, kt, sptr, srow, sval, kaT, off, Yk)
         cx1 = 0.0
         for j in range(n):
             cx1 += c[j] * X1v[j]
@@ -977,7 +1093,7 @@ def _ipm(c: Any, b: Any, dims: Any, tols: Any, rp: Any, rc: Any, rv: Any, kind: 
         if not alpha > 1e-12:
             break
         _apply_K(Q1, dz_, True, m0, dq, pq, t, ps, Kl, Kq, Ks)
-        _matvec(X1v, tmp_m, rp, rc, rv, kind, koff, kt, kS, kcol, ka, Yk)
+        _matvec(X1v, tmp_m, rp, rc, rv, kind, koff, kt, sptr, srow, sval, kaT, off, Yk)
         for j in range(n):
             x[j] += alpha * X1v[j]
         for r in range(m):
@@ -995,8 +1111,9 @@ def _ipm(c: Any, b: Any, dims: Any, tols: Any, rp: Any, rc: Any, rv: Any, kind: 
 @_jit
 def _ksolve(L: Any, px: Any, pzt: Any, refine: int, X: Any, Q: Any, tn: Any, tn2: Any,
             tm: Any, tm2: Any, m0: int, dq: int, pq: int, t: int, ps: int, Kl: Any, Kq: Any,
-            Ks: Any, rp: Any, rc: Any, rv: Any, kind: int, koff: int, kt: int, kS: Any,
-            kcol: Any, ka: Any, Yk: Any) -> None:  # pragma: no cover - compiled
+            Ks: Any, rp: Any, rc: Any, rv: Any, kind: int, koff: int, kt: int, sptr: Any,
+            srow: Any, sval: Any, kaT: Any, off: int, Yk: Any
+            ) -> None:  # pragma: no cover - compiled
     """Solve ``Aᵀz = px, Ax − (WᵀW) z = p_z`` for pzt = W⁻ᵀ p_z: X and Q = W z.
 
     With B = W⁻ᵀA: X = H⁻¹(px + Bᵀ pzt), Q = B X − pzt, then ``refine`` steps of iterative
@@ -1005,12 +1122,12 @@ def _ksolve(L: Any, px: Any, pzt: Any, refine: int, X: Any, Q: Any, tn: Any, tn2
     n = px.shape[0]
     m = pzt.shape[0]
     _apply_K(pzt, tm, True, m0, dq, pq, t, ps, Kl, Kq, Ks)
-    _rmatvec(tm, tn, rp, rc, rv, kind, koff, kt, kS, kcol, ka, Yk)
+    _rmatvec(tm, tn, rp, rc, rv, kind, koff, kt, sptr, srow, sval, kaT, off, Yk)
     for j in range(n):
         tn[j] += px[j]
     _chol_solve(L, tn, X)
     for step in range(refine + 1):
-        _matvec(X, tm, rp, rc, rv, kind, koff, kt, kS, kcol, ka, Yk)
+        _matvec(X, tm, rp, rc, rv, kind, koff, kt, sptr, srow, sval, kaT, off, Yk)
         _apply_K(tm, Q, False, m0, dq, pq, t, ps, Kl, Kq, Ks)
         for r in range(m):
             Q[r] -= pzt[r]
@@ -1018,7 +1135,7 @@ def _ksolve(L: Any, px: Any, pzt: Any, refine: int, X: Any, Q: Any, tn: Any, tn2
             break
         # residual px − BᵀQ
         _apply_K(Q, tm2, True, m0, dq, pq, t, ps, Kl, Kq, Ks)
-        _rmatvec(tm2, tn, rp, rc, rv, kind, koff, kt, kS, kcol, ka, Yk)
+        _rmatvec(tm2, tn, rp, rc, rv, kind, koff, kt, sptr, srow, sval, kaT, off, Yk)
         for j in range(n):
             tn[j] = px[j] - tn[j]
         _chol_solve(L, tn, tn2)
@@ -1091,6 +1208,9 @@ class ConicNB:
                     np.ascontiguousarray(kS, dtype=float),
                     np.ascontiguousarray(kcol, dtype=np.int64),
                     np.ascontiguousarray(ka, dtype=float), x, s, z, info)
+        if code < 0:
+            raise ValueError(f"kron: cols must be distinct columns in [0, {n}), got "
+                             f"{np.asarray(kron.cols if kron else _EMPTY_COLS).tolist()}")
         return Solution(STATUSES[code], x, s, z, float(info[1]), int(info[0]))
 
 

@@ -80,15 +80,8 @@ def test_structured_data_equals_the_dense_matrix(scenario_problems):
         assert n2 == n
         assert np.array_equal(bs, b)
         Ad = A.toarray()
-        x = np.random.default_rng(0).standard_normal(n)
-        # A x from the structured parts, through the compiled kernel's own mat-vec
-        y = np.empty(b.shape[0])
         cones = solver._cones(20)
-        koff = cones.nonneg if kron.kind == "soc" else cones.nonneg + cones.soc_dim * cones.n_soc
-        conic_nb._matvec(x, y, rest.indptr, rest.indices, rest.data,
-                         conic_nb._KINDS[kron.kind], koff, kron.S.shape[0], kron.S,
-                         kron.cols, kron.a, np.empty(kron.S.shape[1]))
-        assert np.allclose(y, Ad @ x, rtol=1e-12, atol=1e-12)
+        assert np.allclose(conic_nb.dense_matrix(cones, n, rest, kron), Ad, rtol=1e-14, atol=0)
         q = np.zeros(n)
         q[0] = -1.0
         nb = ConicNB(n, cones)
@@ -96,6 +89,10 @@ def test_structured_data_equals_the_dense_matrix(scenario_problems):
         s2 = nb.solve(q, Ad, b)
         assert s1.status == s2.status == "optimal"
         assert s1.obj == pytest.approx(s2.obj, rel=1e-8)
+        # x comes back in the caller's column order (the kernel permutes internally)
+        scale = 1.0 + np.abs(s2.x).max()
+        assert np.abs(s1.x - s2.x).max() <= 1e-5 * scale
+        assert np.abs(Ad @ s1.x + s1.s - b).max() <= 1e-7 * (1.0 + np.abs(b).max())
 
 
 def test_suf_programs_match_clarabel(scenario_problems):
@@ -140,6 +137,10 @@ def test_bad_structure_raises():
     with pytest.raises(ValueError, match="kron"):
         nb.solve_structured(np.zeros(2), np.zeros(4), rest,
                             KronPart("psd", np.ones((3, 1)), np.zeros((1, 1), np.int64),
+                                     np.ones((1, 1))))
+    with pytest.raises(ValueError, match="distinct"):
+        nb.solve_structured(np.zeros(2), np.zeros(4), rest,
+                            KronPart("soc", np.ones((3, 2)), np.zeros((2, 1), np.int64),
                                      np.ones((1, 1))))
     with pytest.raises(ValueError, match="c, b, rest"):
         nb.solve_structured(np.zeros(3), np.zeros(4), rest)

@@ -44,7 +44,8 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from numba import njit
+from numba import njit, types
+from numba.np.linalg import _LAPACK, ensure_lapack
 
 from suf.conic_ipm import STATUSES, Cones, Settings, Solution
 
@@ -55,6 +56,13 @@ IntArray = npt.NDArray[np.int64]
 REGULARISATION = 1e-13
 #: Iterative-refinement steps after each Newton solve (on the unregularised system).
 REFINE_STEPS = 1
+
+# LAPACK dpotrf through numba's own binding (the one np.linalg.cholesky uses), called in
+# place: no copy of the matrix and no zeroing of the other triangle.
+ensure_lapack()
+_potrf = _LAPACK().numba_xxpotrf(types.float64)
+_KIND_D = ord("d")
+_UPPER = ord("U")
 
 _jit = njit(cache=True, fastmath={"reassoc", "contract"}, nogil=True)
 
@@ -730,10 +738,11 @@ def _ratio(v: float, dv: float) -> float:  # pragma: no cover - compiled
 
 
 @_jit
-def _factor(H: Any, reg: float) -> Any:  # pragma: no cover - compiled
-    """Lower Cholesky factor of H + reg·max(1, max diag)·I (LAPACK dpotrf; H is modified).
+def _factor(H: Any, reg: float) -> bool:  # pragma: no cover - compiled
+    """H + reg·max(1, max diag)·I → its lower Cholesky factor, in place (LAPACK dpotrf).
 
-    An empty array if the matrix is not numerically positive definite.
+    Reads and writes only the lower triangle (C order) of H. False if the matrix is not
+    numerically positive definite.
     """
     n = H.shape[0]
     dmax = 1.0
@@ -741,10 +750,8 @@ def _factor(H: Any, reg: float) -> Any:  # pragma: no cover - compiled
         dmax = max(dmax, abs(H[i, i]))
     for i in range(n):
         H[i, i] += reg * dmax
-    try:
-        return np.linalg.cholesky(H)
-    except Exception:  # numba raises LinAlgError for non-PD matrices
-        return np.empty((0, 0))
+    # the C-order lower triangle is the Fortran-order upper one
+    return _potrf(_KIND_D, _UPPER, n, H.ctypes, n) == 0
 
 
 @_jit
@@ -900,12 +907,12 @@ def _ipm(c0: Any, b: Any, dims: Any, tols: Any, rp: Any, rc0: Any, rv: Any, kind
     # ---- initial point: x = argmin ‖Ax − b‖, s = b − Ax, z = −A(AᵀA)⁻¹c, shifted into K
     _normal(H, Gl, Gq, Gs, m0, dq, pq, t, ps, rp, rc, rv, kind, sptr, srow, sval, ka, off,
             kP, ksym, MT, T, Cr, used, glist, wE)
-    L = _factor(H, 1e-12)
-    if L.shape[0] == 0:
+    if not _factor(H, 1e-12):
         x_out[:] = np.nan
         s_out[:] = np.nan
         z_out[:] = np.nan
         return 4
+    L = H
     _rmatvec(b, tmp_n, rp, rc, rv, kind, koff, kt, sptr, srow, sval, kaT, off, Yk)
     _chol_solve(L, tmp_n, x)
     _matvec(x, tmp_m, rp, rc, rv, kind, koff, kt, sptr, srow, sval, kaT, off, Yk)
@@ -1023,9 +1030,9 @@ def _ipm(c0: Any, b: Any, dims: Any, tols: Any, rp: Any, rc0: Any, rv: Any, kind
         _gram(m0, dq, pq, t, ps, Kl, Kq, Ks, Gl, Gq, Gs)
         _normal(H, Gl, Gq, Gs, m0, dq, pq, t, ps, rp, rc, rv, kind, sptr, srow, sval, ka,
                 off, kP, ksym, MT, T, Cr, used, glist, wE)
-        L = _factor(H, reg)
-        if L.shape[0] == 0:
+        if not _factor(H, reg):
             break
+        L = H
         # constant system K [x2; z2] = [−c; b] and the predictor (σ = 0)
         for j in range(n):
             px[j] = -c[j]

@@ -40,6 +40,7 @@ import clarabel
 import numpy as np
 import numpy.typing as npt
 import scipy.sparse as sp
+from numba import njit
 
 from suf.conic_ipm import Cones, ConicIPM
 from suf.conic_nb import ConicNB, KronPart, SparseRows, warmup
@@ -68,7 +69,16 @@ class RobustRows:
 
 
 def robust_rows(prob: SufProblem) -> RobustRows:
-    """Eliminate the equalities: ``λ = λ0 + L F + N z`` (SVD of G)."""
+    """Eliminate the equalities: ``λ = λ0 + L F + N z`` (SVD of G; one compiled call)."""
+    a_F, a_z, b, consistent = _eliminate(
+        np.ascontiguousarray(prob.G, dtype=float), np.ascontiguousarray(prob.g, dtype=float),
+        np.ascontiguousarray(prob.H, dtype=float), np.ascontiguousarray(prob.A_F, dtype=float),
+        np.ascontiguousarray(prob.A_lam, dtype=float), np.ascontiguousarray(prob.b, dtype=float))
+    return RobustRows(a_F, a_z, b, bool(consistent))
+
+
+def robust_rows_reference(prob: SufProblem) -> RobustRows:
+    """:func:`robust_rows` in numpy (the readable reference the tests compare with)."""
     G = prob.G
     U, s, Vt = np.linalg.svd(G)
     tol = max(G.shape) * np.finfo(float).eps * (s[0] if s.size else 1.0) * 1e3
@@ -96,6 +106,76 @@ def robust_rows(prob: SufProblem) -> RobustRows:
     nrm = nrm[keep]
     return RobustRows(a_F[keep] / nrm[:, None], a_z[keep] / nrm[:, None], b[keep] / nrm,
                       consistent)
+
+
+@njit(cache=True, nogil=True)
+def _eliminate(G: FloatArray, g: FloatArray, Hm: FloatArray, A_F: FloatArray,
+               A_lam: FloatArray, b: FloatArray
+               ) -> tuple[FloatArray, FloatArray, FloatArray, bool]:  # pragma: no cover
+    """:func:`robust_rows_reference` compiled (same steps, LAPACK SVD)."""
+    U, s, Vt = np.linalg.svd(G)
+    nr, nl = G.shape
+    tol = max(nr, nl) * np.finfo(np.float64).eps * (s[0] if s.size else 1.0) * 1e3
+    r = 0
+    for v in s:
+        if v > tol:
+            r += 1
+    # Gp = V_r Σ_r⁻¹ U_rᵀ (nl × nr)
+    Gp = np.zeros((nl, nr))
+    for q in range(r):
+        iv = 1.0 / s[q]
+        for a in range(nl):
+            va = Vt[q, a] * iv
+            for c in range(nr):
+                Gp[a, c] += va * U[c, q]
+    N = np.ascontiguousarray(Vt[r:].T)
+    lam0 = Gp @ g
+    L = -(Gp @ Hm)
+    consistent = True
+    if r < nr:
+        Uo = np.ascontiguousarray(U[:, r:])
+        scale = 1.0 + np.abs(g).max() + np.abs(Hm).max()
+        consistent = (np.abs(Uo.T @ Hm).max() < 1e-9 * scale
+                      and np.abs(Uo.T @ g).max() < 1e-9 * scale)
+    a_F = A_F + A_lam @ L
+    a_z = A_lam @ N
+    bb = b - A_lam @ lam0
+    p = b.shape[0]
+    k = a_z.shape[1]
+    nrm = np.empty(p)
+    nmax = 0.0
+    for i in range(p):
+        acc = 0.0
+        for j in range(3):
+            acc += a_F[i, j] * a_F[i, j]
+        for j in range(k):
+            acc += a_z[i, j] * a_z[i, j]
+        nrm[i] = np.sqrt(acc)
+        nmax = max(nmax, nrm[i])
+    bmax = 0.0
+    for i in range(p):
+        bmax = max(bmax, abs(bb[i]))
+    lim = 1e-9 * max(1.0, nmax)
+    nk = 0
+    for i in range(p):
+        if nrm[i] > lim:
+            nk += 1
+        elif bb[i] < -1e-9 * max(1.0, bmax):
+            consistent = False
+    oF = np.empty((nk, 3))
+    oz = np.empty((nk, k))
+    ob = np.empty(nk)
+    q = 0
+    for i in range(p):
+        if nrm[i] > lim:
+            inv = 1.0 / nrm[i]
+            for j in range(3):
+                oF[q, j] = a_F[i, j] * inv
+            for j in range(k):
+                oz[q, j] = a_z[i, j] * inv
+            ob[q] = bb[i] * inv
+            q += 1
+    return oF, oz, ob, consistent
 
 
 def _settings() -> clarabel.DefaultSettings:

@@ -9,7 +9,13 @@ from suf.conic_ipm import Cones, ConicIPM, _svec_indices
 from suf.conic_nb import ConicNB, KronPart, SparseRows
 from suf.models import load_model
 from suf.problem import ProblemBuilder
-from suf.robust import AffineSolver, QuadraticSolver, RobustRows, robust_rows
+from suf.robust import (
+    AffineSolver,
+    QuadraticSolver,
+    RobustRows,
+    robust_rows,
+    robust_rows_reference,
+)
 
 
 def test_warmup_compiles_once():
@@ -146,3 +152,15 @@ def test_bad_structure_raises():
         nb.solve_structured(np.zeros(3), np.zeros(4), rest)
     with pytest.raises(ValueError, match="A, b, c"):
         nb.solve(np.zeros(2), np.zeros((3, 2)), np.zeros(3))
+
+
+def test_compiled_elimination_matches_the_numpy_reference(scenario_problems):
+    for name, _, _, prob in scenario_problems:
+        a = robust_rows(prob)
+        r = robust_rows_reference(prob)
+        assert a.consistent == r.consistent, name
+        assert a.b.shape == r.b.shape and a.a_z.shape == r.a_z.shape, name
+        assert np.allclose(a.a_F, r.a_F, rtol=0, atol=1e-10), name
+        assert np.allclose(a.b, r.b, rtol=0, atol=1e-10 * (1 + np.abs(r.b).max())), name
+        # the null-space basis is unique up to an orthogonal map: compare a_z a_zᵀ
+        assert np.allclose(a.a_z @ a.a_z.T, r.a_z @ r.a_z.T, rtol=0, atol=1e-10), name

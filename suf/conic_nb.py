@@ -115,9 +115,9 @@ def dense_matrix(cones: Cones, n: int, rest: SparseRows, kron: KronPart | None =
         t, koff = ((cones.soc_dim, cones.nonneg) if kron.kind == "soc"
                    else (cones.psd_svec, cones.nonneg + cones.soc_dim * cones.n_soc))
         for i in range(kron.a.shape[0]):
-            blk = A[koff + i * t:koff + (i + 1) * t]
+            rows_i = koff + i * t + np.arange(t)
             for e in range(kron.S.shape[1]):
-                np.add.at(blk, (slice(None), kron.cols[e]),
+                np.add.at(A, (rows_i[:, None], kron.cols[e][None, :]),
                           np.outer(kron.S[:, e], kron.a[i]))
     return A
 

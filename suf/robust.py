@@ -42,7 +42,7 @@ import numpy.typing as npt
 import scipy.sparse as sp
 from numba import njit
 
-from suf.conic_ipm import Cones, ConicIPM
+from suf.conic_ipm import Cones, ConicIPM, Settings
 from suf.conic_nb import ConicNB, KronPart, SparseRows, warmup
 from suf.errors import SolverError
 from suf.problem import SufProblem
@@ -75,6 +75,19 @@ def robust_rows(prob: SufProblem) -> RobustRows:
         np.ascontiguousarray(prob.H, dtype=float), np.ascontiguousarray(prob.A_F, dtype=float),
         np.ascontiguousarray(prob.A_lam, dtype=float), np.ascontiguousarray(prob.b, dtype=float))
     return RobustRows(a_F, a_z, b, bool(consistent))
+
+
+def _warm_eliminate() -> None:
+    """Compile (or load from numba's cache) :func:`_eliminate` before the first solve."""
+    global _ELIMINATE_WARM
+    if not _ELIMINATE_WARM:
+        G = np.eye(2, 3)
+        _eliminate(G, np.zeros(2), np.zeros((2, 3)), np.ones((1, 3)), np.ones((1, 3)),
+                   np.ones(1))
+        _ELIMINATE_WARM = True
+
+
+_ELIMINATE_WARM = False
 
 
 def robust_rows_reference(prob: SufProblem) -> RobustRows:
@@ -178,15 +191,26 @@ def _eliminate(G: FloatArray, g: FloatArray, Hm: FloatArray, A_F: FloatArray,
     return oF, oz, ob, consistent
 
 
+#: Gap and feasibility tolerance of every backend. 1e-8 (not the 1e-9 used before) saves
+#: about one interior-point iteration of ~13; the SUF then agrees with Clarabel at 1e-9 to
+#: ≤ 3e-8 relative on the bench (``tools/bench_suf_conic.py``), far inside the 1e-6 the
+#: tests ask.
+TOLERANCE = 1e-8
+
+
 def _settings() -> clarabel.DefaultSettings:
     st = clarabel.DefaultSettings()
     st.verbose = False
     st.presolve_enable = False
     st.max_threads = 1
-    st.tol_gap_abs = 1e-9
-    st.tol_gap_rel = 1e-9
-    st.tol_feas = 1e-9
+    st.tol_gap_abs = TOLERANCE
+    st.tol_gap_rel = TOLERANCE
+    st.tol_feas = TOLERANCE
     return st
+
+
+def _ipm_settings() -> Settings:
+    return Settings(tol_gap_abs=TOLERANCE, tol_gap_rel=TOLERANCE, tol_feas=TOLERANCE)
 
 
 BACKENDS = ("nb", "ipm", "clarabel")
@@ -281,6 +305,7 @@ class _ConicBase:
         self._nbs: dict[tuple[int, int], ConicNB] = {}
         self._patterns: dict[tuple[int, int], _Pattern] = {}
         self.fallbacks = 0
+        _warm_eliminate()
         if backend == "nb":
             warmup()
 
@@ -320,7 +345,7 @@ class _ConicBase:
             bs, rest, kron, n = self._structured(rows, bound)
             nb = self._nbs.get(key)
             if nb is None:
-                nb = ConicNB(n, self._cones(rows.b.shape[0]))
+                nb = ConicNB(n, self._cones(rows.b.shape[0]), _ipm_settings())
                 self._nbs[key] = nb
             q = np.zeros(n)
             q[0] = -1.0
@@ -332,7 +357,7 @@ class _ConicBase:
         if self.backend == "ipm":
             ipm = self._ipms.get(key)
             if ipm is None:
-                ipm = ConicIPM(n, self._cones(rows.b.shape[0]))
+                ipm = ConicIPM(n, self._cones(rows.b.shape[0]), _ipm_settings())
                 self._ipms[key] = ipm
             q = np.zeros(n)
             q[0] = -1.0

@@ -318,7 +318,7 @@ def _rmatvec(y: Any, out: Any, rp: Any, rc: Any, rv: Any, kind: int, koff: int, 
 def _normal(H: Any, Gl: Any, Gq: Any, Gs: Any, m0: int, dq: int, pq: int, t: int, ps: int,
             rp: Any, rc: Any, rv: Any, kind: int, sptr: Any, srow: Any, sval: Any, ka: Any,
             off: int, kP: Any, ksym: Any, MT: Any, T: Any, Cr: Any, used: Any, glist: Any,
-            w: Any) -> None:  # pragma: no cover - compiled
+            w: Any, mark: Any, touched: Any) -> None:  # pragma: no cover - compiled
     """Lower triangle of H = Σ_blocks A_blkᵀ G_blk A_blk (G = the block scalings' KᵀK).
 
     The upper triangle is left zero (the factorisation reads only the lower one). Columns in
@@ -373,9 +373,11 @@ def _normal(H: Any, Gl: Any, Gq: Any, Gs: Any, m0: int, dq: int, pq: int, t: int
                         acc += sval[pe] * g * sval[pf]
                 MT[q, i] = acc
                 q += 1
-        # cross terms with the rest part's nonzeros in this block: Cr[u, e k + l] accumulates
-        # (Sᵀ G_i u_g)[e] a_il for the rest columns g (slot u) that occur in Kronecker blocks
+        # cross terms with the rest part's nonzeros in this block: w[u, e] = (Sᵀ G_i u_g)[e]
+        # per rest column g (slot u, u_g its entries in the block's rows), then Cr[u, e k + l]
+        # accumulates w[u, e] a_il over the blocks
         o = koff + i * kt
+        nt = 0
         for r in range(kt):
             for p1 in range(rp[o + r], rp[o + r + 1]):
                 g1 = rc[p1]
@@ -383,21 +385,30 @@ def _normal(H: Any, Gl: Any, Gq: Any, Gs: Any, m0: int, dq: int, pq: int, t: int
                     used[g1] = nused
                     glist[nused] = g1
                     Cr[nused, :] = 0.0
+                    mark[nused] = -1
                     nused += 1
                 u = used[g1]
+                if mark[u] != i:
+                    mark[u] = i
+                    touched[nt] = u
+                    nt += 1
+                    for e in range(E):
+                        w[u, e] = 0.0
                 v1 = rv[p1]
                 for e in range(E):
                     acc = 0.0
                     for pe in range(sptr[e], sptr[e + 1]):
                         g = Gq[i, srow[pe], r] if kind == 1 else Gs[i, srow[pe], r]
                         acc += sval[pe] * g
-                    w[e] = v1 * acc
-                for e in range(E):
-                    we = w[e]
-                    if we != 0.0:
-                        base = e * k
-                        for lc in range(k):
-                            Cr[u, base + lc] += we * ka[i, lc]
+                    w[u, e] += v1 * acc
+        for tt in range(nt):
+            u = touched[tt]
+            for e in range(E):
+                we = w[u, e]
+                if we != 0.0:
+                    base = e * k
+                    for lc in range(k):
+                        Cr[u, base + lc] += we * ka[i, lc]
     for u in range(nused):
         g1 = glist[u]
         used[g1] = -1
@@ -890,7 +901,9 @@ def _ipm(c0: Any, b: Any, dims: Any, tols: Any, rp: Any, rc0: Any, rv: Any, kind
     Cr = np.empty((n, max(E, 1) * kk_))
     used = np.full(n, -1, dtype=np.int64)
     glist = np.empty(n, dtype=np.int64)
-    wE = np.empty(max(E, 1))
+    wE = np.empty((n, max(E, 1)))
+    mark = np.full(n, -1, dtype=np.int64)
+    touched = np.empty(n, dtype=np.int64)
     kaT = np.ascontiguousarray(ka.T)
     Yk = np.empty((E, nbk))
     H = np.empty((n, n))
@@ -906,7 +919,7 @@ def _ipm(c0: Any, b: Any, dims: Any, tols: Any, rp: Any, rc0: Any, rv: Any, kind
 
     # ---- initial point: x = argmin ‖Ax − b‖, s = b − Ax, z = −A(AᵀA)⁻¹c, shifted into K
     _normal(H, Gl, Gq, Gs, m0, dq, pq, t, ps, rp, rc, rv, kind, sptr, srow, sval, ka, off,
-            kP, ksym, MT, T, Cr, used, glist, wE)
+            kP, ksym, MT, T, Cr, used, glist, wE, mark, touched)
     if not _factor(H, 1e-12):
         x_out[:] = np.nan
         s_out[:] = np.nan
@@ -1029,7 +1042,7 @@ def _ipm(c0: Any, b: Any, dims: Any, tols: Any, rp: Any, rc0: Any, rv: Any, kind
         _apply_K(rz, Krz, False, m0, dq, pq, t, ps, Kl, Kq, Ks)
         _gram(m0, dq, pq, t, ps, Kl, Kq, Ks, Gl, Gq, Gs)
         _normal(H, Gl, Gq, Gs, m0, dq, pq, t, ps, rp, rc, rv, kind, sptr, srow, sval, ka,
-                off, kP, ksym, MT, T, Cr, used, glist, wE)
+                off, kP, ksym, MT, T, Cr, used, glist, wE, mark, touched)
         if not _factor(H, reg):
             break
         L = H

@@ -8,11 +8,11 @@ Same problem form, method, statuses and stopping criteria as :class:`suf.conic_i
 with the rows of ``A`` in cone order and PSD cones in svec (upper triangle column by column,
 off-diagonal × √2, Clarabel's ``PSDTriangleConeT``). A whole solve — initial point, every
 iteration, termination — is one call into compiled code (:func:`_ipm`); there is no Python in
-the loop and one LAPACK call per iteration (``dpotrf`` through ``np.linalg.cholesky`` on
-the normal matrix; run with one OpenBLAS thread, :func:`suf.blas.limit_blas_threads`); the
-cone operations on the small blocks are hand-written (Cholesky, one-sided Jacobi SVD for the
-Nesterov–Todd scaling of PSD blocks, Jacobi eigenvalues with a Gershgorin / Cholesky
-pre-test for the step length).
+the loop and one LAPACK call per iteration (``dpotrf`` on the lower triangle of the normal
+matrix, in place, through numba's own LAPACK binding; run with one OpenBLAS thread,
+:func:`suf.blas.limit_blas_threads`); the cone operations on the small blocks are
+hand-written (Cholesky, one-sided Jacobi SVD for the Nesterov–Todd scaling of PSD blocks,
+Jacobi eigenvalues with a Gershgorin / Cholesky pre-test for the step length).
 
 ``A`` is given in two parts that are added (:class:`SparseRows` + optional :class:`KronPart`):
 
@@ -25,6 +25,16 @@ pre-test for the step length).
   ``i`` through the null-space row ``a_zi``. The normal matrix of that part is then
   ``Σ_i (Sᵀ G_i S) ⊗ a_i a_iᵀ`` (``G_i = W_i⁻¹ W_i⁻ᵀ`` the block's scaling), one small
   matrix product per iteration instead of an ``m × n × n`` product.
+
+Layout inside the kernel (invisible to the caller): the variables are permuted so that the
+Kronecker columns come last, slot by slot (``off + e k + l``; ``cols`` must name distinct
+columns), ``S`` is kept by columns (the SUF patterns have one nonzero per column), only the
+lower triangle of the normal matrix is formed — its Kronecker block from the E(E+1)/2 (10
+for the affine program) unique entries of each ``Sᵀ G_i S`` and the k(k+1)/2 products
+``a_il a_il'``, accumulated four blocks at a time — and the mat-vecs of the Kronecker part
+run over all blocks at once (inner loops over the blocks, contiguous). Compiled with the
+fastmath flags ``reassoc`` and ``contract`` only (sums may be reordered and fused; NaN and
+infinity semantics are kept, so the non-finite checks still work).
 
 Robustness over the reference (which stalled on some quadratic programs, see
 :data:`REGULARISATION`): the normal matrix gets a static diagonal regularisation relative to
@@ -94,7 +104,7 @@ class KronPart:
     Attributes:
         kind: ``"soc"`` or ``"psd"``.
         S: (t, E) pattern, the same for every block.
-        cols: (E, k) column of slot ``e`` and coefficient ``l``.
+        cols: (E, k) column of slot ``e`` and coefficient ``l`` (distinct columns).
         a: (p, k) coefficients, one row per block (p = number of blocks of that kind).
     """
 

@@ -15,7 +15,7 @@ The disturbance ball is ``F = ρ u``, ``‖u‖ ≤ 1``.
   ``ξ_i ≥ 0`` makes ``[[b_i − a_zi·z0 − ξ_i, −c_iᵀ/2], [−c_i/2, ξ_i I − Q_i]] ⪰ 0``.
 
 Both are conservative: affine ≤ quadratic ≤ exact. Backends (all stop at the same tolerances,
-1e-9 gap and feasibility):
+:data:`TOLERANCE` = 1e-8 gap and feasibility):
 
 * ``"nb"`` (default): :mod:`suf.conic_nb`, the interior-point method compiled with numba, on
   the structured data (sparse rest + the Kronecker rows ``a_zi``, see ``_structured``); a
@@ -27,8 +27,10 @@ Both are conservative: affine ≤ quadratic ≤ exact. Backends (all stop at the
 
 For ``"nb"`` and ``"ipm"`` any answer other than optimal / infeasible / unbounded is re-solved
 with Clarabel and counted in ``info["fallbacks"]``. Measured with ``tools/bench_suf_conic.py``
-(30 configurations, manipulation + prongs, 2 loaded cores): affine 0.8 ms (Clarabel 2.5 ms),
-quadratic 5.1 ms (Clarabel 15.9 ms); SUF values agree to ≤ 2e-8 relative.
+(30 configurations, manipulation + prongs, 2 cores, load 0.6): affine 0.51 ms (Clarabel
+2.5 ms), quadratic 3.7 ms (Clarabel 14.7 ms); SUF values agree with Clarabel at 1e-9 to
+≤ 4e-8 relative. The elimination (:func:`robust_rows`) is compiled too (numba, LAPACK SVD;
+:func:`robust_rows_reference` is its numpy reference).
 """
 
 from __future__ import annotations

@@ -107,7 +107,10 @@ class WbcTrial:
         self.max_tau_cmd = np.zeros(desc.n_joints)
         self.solver_failures = 0
         self.level_status: dict[str, int] = {}
-        self.heights: list[tuple[float, float]] = []
+        self._height_min = math.inf
+        self._height_max = -math.inf
+        self._height_last = math.nan
+        """Estimated base height [m]: running min / max / last (no per-tick history kept)."""
         self._requests: list[tuple[str, threading.Event | None, list[Any]]] = []
         self._lock = threading.Lock()
 
@@ -245,14 +248,17 @@ class WbcTrial:
         np.maximum(self.max_tau_cmd, np.abs(out.tau_Nm), out=self.max_tau_cmd)
         for s in out.level_status:
             self.level_status[s] = self.level_status.get(s, 0) + 1
-        if tick % 40 == 0:
-            self.heights.append((t_s, float(est.q[2])))
+        z = float(est.q[2])
+        self._height_last = z
+        if z < self._height_min:
+            self._height_min = z
+        if z > self._height_max:
+            self._height_max = z
         return cmd
 
     # ------------------------------------------------------------------ report
     def summary(self) -> dict[str, Any]:
         """What the trial did (phases with their start times, torques, faults)."""
-        h = np.array([x[1] for x in self.heights]) if self.heights else np.zeros(1)
         return {
             "phases": [{"phase": p, "t_s": round(t, 4)} for p, t in self.phases.history],
             "phase": self.phases.phase.value,
@@ -274,8 +280,9 @@ class WbcTrial:
             "max_abs_tau_ratio": self.max_tau_ratio,
             "max_abs_tau_cmd_Nm": self.max_tau_cmd.tolist(),
             "level_status_counts": self.level_status,
-            "base_height_est_m": {"min": float(h.min()), "max": float(h.max()),
-                                  "last": float(h[-1])},
+            "base_height_est_m": {"min": finite_or_none(self._height_min),
+                                  "max": finite_or_none(self._height_max),
+                                  "last": finite_or_none(self._height_last)},
         }
 
 

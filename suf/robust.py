@@ -44,7 +44,7 @@ import numpy.typing as npt
 import scipy.sparse as sp
 from numba import njit
 
-from suf.conic_ipm import Cones, ConicIPM, Settings
+from suf.conic_ipm import Cones, ConicIPM, Settings, Solution
 from suf.conic_nb import ConicNB, KronPart, SparseRows, warmup
 from suf.errors import SolverError
 from suf.problem import SufProblem
@@ -263,6 +263,13 @@ def _csr(m: int, r: npt.NDArray[np.int64], c: npt.NDArray[np.int64], v: FloatArr
     return indptr, c[order].astype(np.int64), v[order].astype(float), pos
 
 
+def _objective(n: int) -> FloatArray:
+    """Cost vector of every SUF conic program: maximise ρ = x[0], i.e. minimise −x[0]."""
+    q = np.zeros(n)
+    q[0] = -1.0
+    return q
+
+
 def _status(sol: clarabel.DefaultSolution) -> str:
     s = str(sol.status)
     if s in ("Solved", "AlmostSolved"):
@@ -343,33 +350,33 @@ class _ConicBase:
 
     def _solve_rows(self, rows: RobustRows, bound: float) -> _Sol:
         key = (rows.b.shape[0], rows.a_z.shape[1])
+        p = rows.b.shape[0]
         if self.backend == "nb":
             bs, rest, kron, n = self._structured(rows, bound)
             nb = self._nbs.get(key)
             if nb is None:
-                nb = ConicNB(n, self._cones(rows.b.shape[0]), _ipm_settings())
-                self._nbs[key] = nb
-            q = np.zeros(n)
-            q[0] = -1.0
-            r = nb.solve_structured(q, bs, rest, kron)
-            if r.status in ("optimal", "infeasible", "unbounded"):
-                return _Sol(r.status, r.x, r.z, r.iterations, f"nb:{r.status}")
-            self.fallbacks += 1
+                nb = self._nbs[key] = ConicNB(n, self._cones(p), _ipm_settings())
+            out = self._final(nb.solve_structured(_objective(n), bs, rest, kron), "nb")
+            if out is not None:
+                return out
         A, b, cones, n = self._assemble(rows, bound)
         if self.backend == "ipm":
             ipm = self._ipms.get(key)
             if ipm is None:
-                ipm = ConicIPM(n, self._cones(rows.b.shape[0]), _ipm_settings())
-                self._ipms[key] = ipm
-            q = np.zeros(n)
-            q[0] = -1.0
-            r = ipm.solve(q, A.toarray(), b)
-            if r.status in ("optimal", "infeasible", "unbounded"):
-                return _Sol(r.status, r.x, r.z, r.iterations, f"ipm:{r.status}")
-            self.fallbacks += 1
+                ipm = self._ipms[key] = ConicIPM(n, self._cones(p), _ipm_settings())
+            out = self._final(ipm.solve(_objective(n), A.toarray(), b), "ipm")
+            if out is not None:
+                return out
         sol = self._clarabel(A, b, cones, n, key)
         return _Sol(_status(sol), np.asarray(sol.x), np.asarray(sol.z), int(sol.iterations),
                     str(sol.status))
+
+    def _final(self, r: Solution, backend: str) -> _Sol | None:
+        """The result of an IPM solve if its status is final, else None (count a fallback)."""
+        if r.status in ("optimal", "infeasible", "unbounded"):
+            return _Sol(r.status, r.x, r.z, r.iterations, f"{backend}:{r.status}")
+        self.fallbacks += 1
+        return None
 
     def _clarabel(self, A: sp.csc_matrix, b: FloatArray, cones: list[object], n: int,
                   key: tuple[int, int]) -> clarabel.DefaultSolution:
@@ -380,9 +387,7 @@ class _ConicBase:
             except Exception:
                 solver = None
         if solver is None:
-            q = np.zeros(n)
-            q[0] = -1.0
-            solver = clarabel.DefaultSolver(sp.csc_matrix((n, n)), q, A, b, cones,
+            solver = clarabel.DefaultSolver(sp.csc_matrix((n, n)), _objective(n), A, b, cones,
                                             self.settings)
             self._solvers[key] = solver
         return solver.solve()

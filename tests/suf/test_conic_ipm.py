@@ -46,10 +46,11 @@ def _random_cones(rng) -> Cones:
                  n_psd=int(rng.integers(0, 5)))
 
 
-def test_random_feasible_programs_match_clarabel():
-    rng = np.random.default_rng(3)
+def random_feasible_programs(seed: int, count: int):
+    """``count`` random (cones, c, A, b) with strictly feasible primal and dual."""
+    rng = np.random.default_rng(seed)
     done = 0
-    while done < 25:
+    while done < count:
         cones = _random_cones(rng)
         m = cones.m
         if m < 2:
@@ -59,6 +60,13 @@ def test_random_feasible_programs_match_clarabel():
         # strictly feasible primal and dual: b = A x0 + s0, c = −Aᵀ z0
         b = A @ rng.standard_normal(n) + _interior(cones, rng)
         c = -A.T @ _interior(cones, rng)
+        yield cones, c, A, b
+        done += 1
+
+
+def test_random_feasible_programs_match_clarabel():
+    for cones, c, A, b in random_feasible_programs(3, 25):
+        n = A.shape[1]
         sol = ConicIPM(n, cones).solve(c, A, b)
         ref = _clarabel(c, A, b, cones)
         assert str(ref.status) == "Solved"
@@ -68,7 +76,6 @@ def test_random_feasible_programs_match_clarabel():
         assert np.allclose(A @ sol.x + sol.s, b, atol=1e-6 * (1 + np.abs(b).max()))
         assert np.allclose(A.T @ sol.z + c, 0.0, atol=1e-6 * (1 + np.abs(c).max()))
         assert sol.obj == pytest.approx(-b @ sol.z, rel=1e-6, abs=1e-7)
-        done += 1
 
 
 def test_infeasible_program_is_detected():

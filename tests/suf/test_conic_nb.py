@@ -2,7 +2,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_conic_ipm import _clarabel, _interior, _random_cones
+from test_conic_ipm import _clarabel, random_feasible_programs
 
 from suf import conic_nb
 from suf.conic_ipm import Cones, ConicIPM, _svec_indices
@@ -24,17 +24,8 @@ def test_warmup_compiles_once():
 
 
 def test_random_programs_match_the_numpy_ipm_and_clarabel():
-    rng = np.random.default_rng(11)
-    done = 0
-    while done < 30:
-        cones = _random_cones(rng)
-        m = cones.m
-        if m < 2:
-            continue
-        n = int(rng.integers(1, max(2, m // 2)))
-        A = rng.standard_normal((m, n))
-        b = A @ rng.standard_normal(n) + _interior(cones, rng)
-        c = -A.T @ _interior(cones, rng)
+    for cones, c, A, b in random_feasible_programs(11, 30):
+        n = A.shape[1]
         nb = ConicNB(n, cones).solve(c, A, b)
         ref = ConicIPM(n, cones).solve(c, A, b)
         cl = _clarabel(c, A, b, cones)
@@ -43,7 +34,6 @@ def test_random_programs_match_the_numpy_ipm_and_clarabel():
         assert nb.obj == pytest.approx(cl.obj_val, rel=1e-6, abs=1e-7), cones
         assert np.allclose(A @ nb.x + nb.s, b, atol=1e-6 * (1 + np.abs(b).max()))
         assert np.allclose(A.T @ nb.z + c, 0.0, atol=1e-6 * (1 + np.abs(c).max()))
-        done += 1
 
 
 def test_infeasible_and_unbounded_are_detected():

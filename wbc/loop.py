@@ -160,6 +160,10 @@ def setup_realtime(priority: int = 80, cpu: int | None = None,
     thread waits for it (Python's default is 5 ms, two periods at 400 Hz); None keeps it.
     Measured with the viewer attached (tools/bench_telemetry.py, docs/telemetry.md): SCHED_FIFO
     alone left 2.5× the detached misses, SCHED_FIFO with 200 µs none more.
+    SCHED_FIFO is set for the calling thread (the loop's) with ``SCHED_RESET_ON_FORK``: threads
+    and processes it starts afterwards (the telemetry publisher, Zenoh's threads, the SUF
+    worker process) run under normal scheduling instead of inheriting FIFO at the loop's
+    priority, where the SUF process starting up had starved the sim bank's actuators.
     Reports what worked, per item (never raises).
     """
     report: dict[str, object] = {}
@@ -167,7 +171,8 @@ def setup_realtime(priority: int = 80, cpu: int | None = None,
         sys.setswitchinterval(gil_switch_interval_us * 1e-6)
         report["gil_switch_interval_us"] = gil_switch_interval_us
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        os.sched_setscheduler(0, os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0),
+                              os.sched_param(priority))
         report["sched_fifo"] = priority
     except (OSError, AttributeError) as exc:
         report["sched_fifo"] = f"not permitted: {exc}"

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 
+import pytest
+
 import wbc.loop as loop
 
 
@@ -43,3 +45,35 @@ def test_setup_realtime_reports_every_item():
                          timeout=60, check=True, cwd=Path(__file__).resolve().parents[2])
     report = json.loads(out.stdout.strip().splitlines()[-1])
     assert set(report) >= {"sched_fifo", "mlockall", "cpu_dma_latency_us", "gil_switch_interval_us"}
+
+
+CHILDREN = """
+import json, os, subprocess, sys, threading
+import wbc.loop as l
+rep = l.setup_realtime(priority=1)
+box = {}
+t = threading.Thread(target=lambda: box.update(thread=os.sched_getscheduler(0)))
+t.start(); t.join(10)
+child = subprocess.run([sys.executable, "-c", "import os; print(os.sched_getscheduler(0))"],
+                       capture_output=True, text=True, timeout=60, check=True)
+print(json.dumps({"report": rep, "main": os.sched_getscheduler(0) & 0xff,
+                  "thread": box["thread"] & 0xff, "child": int(child.stdout) & 0xff},
+                 default=str))
+"""
+
+
+def test_threads_and_processes_started_after_setup_do_not_inherit_fifo():
+    """The loop thread runs FIFO; what it starts afterwards runs under normal scheduling."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    out = subprocess.run([sys.executable, "-c", CHILDREN], capture_output=True, text=True,
+                         timeout=120, check=True, cwd=Path(__file__).resolve().parents[2])
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    if r["report"]["sched_fifo"] != 1:
+        pytest.skip(f"SCHED_FIFO not permitted here: {r['report']['sched_fifo']}")
+    assert r["main"] == os.SCHED_FIFO
+    assert r["thread"] == os.SCHED_OTHER
+    assert r["child"] == os.SCHED_OTHER

@@ -82,7 +82,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--listen", default=None,
                    help="Zenoh listen endpoint (default: a free tcp/127.0.0.1 port)")
     p.add_argument("--realtime-setup", action="store_true",
-                   help="try SCHED_FIFO, CPU affinity and mlockall (reported)")
+                   help="try SCHED_FIFO, mlockall, a 0 µs CPU-latency request and a short GIL "
+                   "switch interval (reported; docs/realtime.md)")
+    p.add_argument("--gil-switch-us", type=float, default=200.0,
+                   help="with --realtime-setup: the interpreter's switch interval [µs] "
+                   "(0: keep Python's 5000)")
     p.add_argument("--in-netns", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("-v", "--verbose", action="store_true")
     args = p.parse_args(argv)
@@ -361,7 +365,8 @@ def run(args: argparse.Namespace) -> int:
             summary["exit_reason"] = f"config: {exc}"
             return EXIT_CONFIG
         if args.realtime_setup:
-            summary["realtime"] = setup_realtime()
+            summary["realtime"] = setup_realtime(
+                gil_switch_interval_us=args.gil_switch_us if args.gil_switch_us > 0 else None)
         if args.rrd is not None or args.telemetry:
             from tools.telemetry.robot_link import RobotLink
 

@@ -36,6 +36,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--fifo", action="store_true",
                    help="--realtime-setup: SCHED_FIFO and mlockall for the robot process, "
                    "SCHED_FIFO for the sim bank")
+    p.add_argument("--gil-switch-us", type=float, default=None,
+                   help="passed to run_robot (with --fifo): GIL switch interval [µs], 0: Python's")
+    p.add_argument("--telemetry", action="store_true",
+                   help="publish telemetry with nobody subscribed (the detached baseline)")
+    p.add_argument("--viewer", action="store_true",
+                   help="publish telemetry and record it with the viewer child (--rrd in a "
+                   "temporary directory): the loop's misses with the viewer attached")
     p.add_argument("--probe", action="store_true",
                    help="run a do-nothing loop at the same rate beside it (the platform floor)")
     p.add_argument("--json", action="store_true")
@@ -52,6 +59,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                "--suf-rate", str(args.suf_rate), "--summary", str(summary)]
         if args.fifo:
             cmd.append("--realtime-setup")
+        if args.viewer:
+            cmd += ["--rrd", str(Path(tmp) / "run.rrd")]
+        elif args.telemetry:
+            cmd.append("--telemetry")
+        if args.gil_switch_us is not None:
+            cmd += ["--gil-switch-us", str(args.gil_switch_us)]
         probe = None
         if args.probe:
             probe = subprocess.Popen(
@@ -74,7 +87,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             raise RuntimeError(f"run_robot wrote no summary (exit {proc.returncode}): "
                                f"{proc.stderr[-2000:]}")
         s = json.loads(summary.read_text())
+        rrd_bytes = (Path(tmp) / "run.rrd").stat().st_size if args.viewer and \
+            (Path(tmp) / "run.rrd").exists() else None
     loop = s.get("loop", {})
+    viewer = (s.get("telemetry") or {}).get("viewer") or {}
+    topics = ((viewer.get("summary") or {}).get("topics") or {}).get("state") or {}
     return {
         "exit_code": proc.returncode, "exit_reason": s.get("exit_reason"),
         "duration_s": args.duration, "rate_hz": args.rate, "suf_rate_hz": args.suf_rate,
@@ -91,6 +108,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "controller_fault": s.get("controller_fault"),
         "safety_latched": s.get("safety_latched"),
         "platform_probe": probe_out,
+        "viewer": ({"exit_code": viewer.get("exit_code"), "state_received": topics.get("received"),
+                    "state_missed": topics.get("missed"), "rrd_bytes": rrd_bytes}
+                   if args.viewer else None),
     }
 
 

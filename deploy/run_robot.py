@@ -84,12 +84,17 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--realtime-setup", action="store_true",
                    help="try SCHED_FIFO, mlockall, a 0 µs CPU-latency request and a short GIL "
                    "switch interval (reported; docs/realtime.md)")
+    p.add_argument("--telemetry-rate-hz", type=float, default=None,
+                   help="publish the per-tick topics (state, timing) at most this often [Hz] "
+                   "(default: every tick)")
     p.add_argument("--gil-switch-us", type=float, default=200.0,
                    help="with --realtime-setup: the interpreter's switch interval [µs] "
                    "(0: keep Python's 5000)")
     p.add_argument("--in-netns", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("-v", "--verbose", action="store_true")
     args = p.parse_args(argv)
+    if args.telemetry_rate_hz is not None and not args.telemetry_rate_hz > 0:
+        p.error(f"--telemetry-rate-hz must be > 0 [Hz], got {args.telemetry_rate_hz}")
     if args.interface is None:
         args.interface = "virtual" if args.sim else "socketcan"
     if args.interface == "virtual" and not args.sim:
@@ -377,8 +382,16 @@ def run(args: argparse.Namespace) -> int:
                             ) -> tuple[bool, str]:
                     log.info("operator %s: %s %s", operator, command, cargs)
                     return trial.request(command, timeout_s=1.0)  # type: ignore[no-any-return]
+            pub_cfg = None
+            if args.telemetry_rate_hz is not None:
+                from tools.telemetry.publisher import PublisherConfig
+                from tools.telemetry.schema import TOPICS, TopicPolicy
+
+                rate = TopicPolicy(rate_hz=float(args.telemetry_rate_hz))
+                pub_cfg = PublisherConfig(topics={**TOPICS, "state": rate, "timing": rate})
             link = RobotLink(desc.name, args.zenoh_config, [listen], handler, args.rrd,
-                             description=desc, description_name=str(args.robot))
+                             description=desc, description_name=str(args.robot),
+                             publisher_config=pub_cfg)
             try:
                 link.start()
             except Exception as exc:

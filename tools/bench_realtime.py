@@ -38,6 +38,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    "SCHED_FIFO for the sim bank")
     p.add_argument("--gil-switch-us", type=float, default=None,
                    help="passed to run_robot (with --fifo): GIL switch interval [µs], 0: Python's")
+    p.add_argument("--telemetry-rate-hz", type=float, default=None,
+                   help="passed to run_robot: rate of the state and timing topics [Hz]")
     p.add_argument("--telemetry", action="store_true",
                    help="publish telemetry with nobody subscribed (the detached baseline)")
     p.add_argument("--viewer", action="store_true",
@@ -63,6 +65,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             cmd += ["--rrd", str(Path(tmp) / "run.rrd")]
         elif args.telemetry:
             cmd.append("--telemetry")
+        if args.telemetry_rate_hz is not None:
+            cmd += ["--telemetry-rate-hz", str(args.telemetry_rate_hz)]
         if args.gil_switch_us is not None:
             cmd += ["--gil-switch-us", str(args.gil_switch_us)]
         probe = None

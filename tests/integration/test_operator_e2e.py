@@ -39,6 +39,7 @@ def test_operator_lowers_then_estops_the_robot(tmp_path: Path) -> None:
     robot = subprocess.Popen([sys.executable, str(REPO / "deploy" / "run_robot.py"), "--sim",
                               "--trial", "stand", "--telemetry", "--listen", endpoint,
                               "--suf-rate", "0", "--duration", "300",
+                              "--telemetry-rate-hz", "100",  # the per-tick topics decimated
                               "--summary", str(summary)], cwd=REPO)
     try:
         deadline = time.monotonic() + 60
@@ -73,3 +74,10 @@ def test_operator_lowers_then_estops_the_robot(tmp_path: Path) -> None:
     assert "estop" in (s["safety_latched"] or "")
     assert any(e["source"] == "estop" for e in s["safety_events"])
     assert s["telemetry"]["commands"]["served"] >= 5
+
+
+def test_run_robot_refuses_a_bad_telemetry_rate() -> None:
+    out = subprocess.run([sys.executable, str(REPO / "deploy" / "run_robot.py"), "--sim",
+                          "--telemetry-rate-hz", "0"], cwd=REPO, capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 2 and "--telemetry-rate-hz must be > 0" in out.stderr

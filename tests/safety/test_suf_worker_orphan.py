@@ -2,16 +2,9 @@
 
 from __future__ import annotations
 
-import os
-import signal
-import subprocess
-import sys
-from pathlib import Path
-
 import psutil
-import pytest
 
-REPO = Path(__file__).resolve().parents[2]
+from tests.proc_helpers import parent_with_child, sigkill_parent_expect_child_exit
 
 PARENT = """
 import sys, time
@@ -24,27 +17,6 @@ time.sleep(120)
 
 
 def test_suf_child_exits_when_the_parent_is_killed() -> None:
-    parent = subprocess.Popen([sys.executable, "-c", PARENT], cwd=REPO, stdout=subprocess.PIPE,
-                              text=True)
-    child_pid = None
-    try:
-        line = parent.stdout.readline()  # type: ignore[union-attr]
-        child_pid = int(line.strip())
-        child = psutil.Process(child_pid)
-        assert child.is_running()
-        os.kill(parent.pid, signal.SIGKILL)
-        parent.wait(timeout=10)
-        try:
-            child.wait(timeout=15)
-        except psutil.TimeoutExpired:
-            pytest.fail("the SUF worker outlived its SIGKILLed parent")
-    finally:
-        if parent.poll() is None:
-            parent.kill()
-            parent.wait(timeout=10)
-        if child_pid is not None and psutil.pid_exists(child_pid):
-            try:
-                psutil.Process(child_pid).kill()
-            except psutil.NoSuchProcess:
-                pass
+    with parent_with_child(PARENT) as (parent, child_pid):
+        sigkill_parent_expect_child_exit(parent, child_pid, "the SUF worker", 15.0)
     assert not psutil.pid_exists(child_pid) or psutil.Process(child_pid).status() == "zombie"

@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import os
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
@@ -31,19 +35,17 @@ def test_hold_cpu_latency_reports_a_missing_device(tmp_path, monkeypatch):
     assert loop._PM_QOS_FD is None
 
 
-def test_setup_realtime_reports_every_item():
-    """In a child process: mlockall and the latency request last for the whole process."""
-    import json
-    import subprocess
-    import sys
-
-    code = ("import json, wbc.loop as l; print(json.dumps(l.setup_realtime(priority=1), "
-            "default=str))")
-    from pathlib import Path
-
+def _json_from_child(code: str) -> dict:
+    """Run ``code`` in a fresh interpreter (mlockall, FIFO and the latency request last for the
+    whole process, so never in the test runner); return the JSON of its last line."""
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         timeout=60, check=True, cwd=Path(__file__).resolve().parents[2])
-    report = json.loads(out.stdout.strip().splitlines()[-1])
+                         timeout=120, check=True, cwd=Path(__file__).resolve().parents[2])
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_setup_realtime_reports_every_item():
+    report = _json_from_child("import json, wbc.loop as l; "
+                              "print(json.dumps(l.setup_realtime(priority=1), default=str))")
     assert set(report) >= {"sched_fifo", "mlockall", "cpu_dma_latency_us", "gil_switch_interval_us"}
 
 
@@ -64,14 +66,7 @@ print(json.dumps({"report": rep, "main": os.sched_getscheduler(0) & 0xff,
 
 def test_threads_and_processes_started_after_setup_do_not_inherit_fifo():
     """The loop thread runs FIFO; what it starts afterwards runs under normal scheduling."""
-    import json
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    out = subprocess.run([sys.executable, "-c", CHILDREN], capture_output=True, text=True,
-                         timeout=120, check=True, cwd=Path(__file__).resolve().parents[2])
-    r = json.loads(out.stdout.strip().splitlines()[-1])
+    r = _json_from_child(CHILDREN)
     if r["report"]["sched_fifo"] != 1:
         pytest.skip(f"SCHED_FIFO not permitted here: {r['report']['sched_fifo']}")
     assert r["main"] == os.SCHED_FIFO

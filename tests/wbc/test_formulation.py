@@ -53,6 +53,15 @@ def motion_tasks(robot, data, q, contacts, swing=(), lift_m=0.1):
     ]
 
 
+def standing_terms(robot):
+    """The standing configuration at rest: (q, data, v, terms, four foot contacts)."""
+    q = robot.q_stand()
+    data = robot.new_data()
+    v = np.zeros(robot.nv)
+    return q, data, v, compute_terms(robot.model, data, q, v), contacts_for(robot,
+                                                                            robot.desc.feet)
+
+
 def solve(robot, q, contact_names, backend, swing=(), tau_max=None, **contact_kw):
     data = robot.new_data()
     v = np.zeros(robot.nv)
@@ -99,11 +108,7 @@ def test_standing_on_four_feet(robot, backend):
 
 
 def test_force_regularisation_removes_internal_forces(robot):
-    q = robot.q_stand()
-    data = robot.new_data()
-    v = np.zeros(robot.nv)
-    terms = compute_terms(robot.model, data, q, v)
-    contacts = contacts_for(robot, robot.desc.feet)
+    q, data, v, terms, contacts = standing_terms(robot)
     tasks = motion_tasks(robot, data, q, contacts)
     side = []
     for fw in (0.0, 3.0):
@@ -145,11 +150,7 @@ def test_front_legs_freed_on_prongs(robot, backend):
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_normal_force_cap_blends_a_contact_out(robot, backend):
-    q = robot.q_stand()
-    data = robot.new_data()
-    v = np.zeros(robot.nv)
-    terms = compute_terms(robot.model, data, q, v)
-    contacts = contacts_for(robot, robot.desc.feet)
+    q, data, v, terms, contacts = standing_terms(robot)
     contacts[0] = Contact(contacts[0].name, contacts[0].frame_id, fz_max_N=10.0)
     tasks = motion_tasks(robot, data, q, contacts)
     problem = LevelBuilder(robot.model, robot.tau_max_Nm, robot.desc.friction).build(
@@ -180,11 +181,7 @@ def test_non_finite_state_is_rejected(robot):
 
 
 def test_non_finite_task_target_names_the_task(robot):
-    q = robot.q_stand()
-    data = robot.new_data()
-    v = np.zeros(robot.nv)
-    terms = compute_terms(robot.model, data, q, v)
-    contacts = contacts_for(robot, robot.desc.feet)
+    q, data, v, terms, contacts = standing_terms(robot)
     lay = VariableLayout(robot.nv, 4)
     bad = base_linear_acceleration_task(robot.model, data, lay, robot.base_frame_id,
                                         np.array([0.0, math.nan, 0.5]), 100.0, 20.0)
@@ -257,11 +254,7 @@ def test_build_rows_equals_task_build(robot, case):
 def test_build_rows_checks_inputs(robot):
     from wbc.formulation import MotionRows
 
-    q = robot.q_stand()
-    data = robot.new_data()
-    v = np.zeros(robot.nv)
-    terms = compute_terms(robot.model, data, q, v)
-    contacts = contacts_for(robot, robot.desc.feet)
+    q, data, v, terms, contacts = standing_terms(robot)
     builder = LevelBuilder(robot.model, robot.tau_max_Nm, robot.desc.friction)
     with pytest.raises(ValueError, match="3 lists"):
         builder.build_rows(data, q, v, contacts, [[], []], terms.M, terms.h)

@@ -166,13 +166,15 @@ def test_suf_orderings_with_the_ipm(scenario_problems):
         assert q <= e * (1 + 1e-6), name
 
 
-def test_suf_infeasible_with_the_ipm(scenario_problems):
+@pytest.mark.parametrize("backend", ["ipm", "nb"])
+def test_suf_infeasible_with_the_ipm(scenario_problems, backend):
     _, s, _, _ = scenario_problems[-1]
-    b = ProblemBuilder(load_model(s.urdf), s.contacts, s.end_effector, 0.7,
-                       tau_max=np.full(load_model(s.urdf).nv - 6, 0.5))
+    model = load_model(s.urdf)
+    b = ProblemBuilder(model, s.contacts, s.end_effector, 0.7,
+                       tau_max=np.full(model.nv - 6, 0.5))
     prob = b.build(s.q)
     for cls in (AffineSolver, QuadraticSolver):
-        res = cls(backend="ipm").solve(prob)
+        res = cls(backend=backend).solve(prob)
         assert res.status == "infeasible"
         assert res.suf_N == 0.0
         assert res.info["fallbacks"] == 0

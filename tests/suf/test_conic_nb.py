@@ -7,8 +7,6 @@ from test_conic_ipm import _clarabel, random_feasible_programs
 from suf import conic_nb
 from suf.conic_ipm import Cones, ConicIPM, _svec_indices
 from suf.conic_nb import ConicNB, KronPart, SparseRows
-from suf.models import load_model
-from suf.problem import ProblemBuilder
 from suf.robust import (
     AffineSolver,
     QuadraticSolver,
@@ -112,19 +110,6 @@ def test_suf_full_programs_match_clarabel(scenario_problems):
         r = cls(backend="clarabel")._solve_rows(sub, prob.force_bound_N)
         assert a.status == r.status == "optimal"
         assert a.x[0] == pytest.approx(r.x[0], rel=1e-6)
-
-
-def test_suf_infeasible_with_nb(scenario_problems):
-    _, s, _, _ = scenario_problems[-1]
-    model = load_model(s.urdf)
-    b = ProblemBuilder(model, s.contacts, s.end_effector, 0.7,
-                       tau_max=np.full(model.nv - 6, 0.5))
-    prob = b.build(s.q)
-    for cls in (AffineSolver, QuadraticSolver):
-        res = cls(backend="nb").solve(prob)
-        assert res.status == "infeasible"
-        assert res.suf_N == 0.0
-        assert res.info["fallbacks"] == 0
 
 
 def test_bad_structure_raises():

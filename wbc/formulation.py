@@ -222,6 +222,23 @@ class Regularisation:
     force_ref_N: FloatArray | None = None
 
 
+def _check_state_and_levels(q: FloatArray, v: FloatArray, what: str, lists: Sequence[object],
+                            names: Sequence[str], first_level: int) -> None:
+    """Check that q and v are finite and that ``lists`` has one entry per level of ``names``.
+
+    ``first_level`` is the 1-based number of the first of those levels (for the message); a
+    wrong count raises a ValueError naming the argument ``what`` and the levels.
+    """
+    _check_finite("q", q)
+    _check_finite("v", v)
+    n = len(names)
+    if len(lists) != n:
+        raise ValueError(
+            f"{what} must hold {n} lists (levels {first_level}–{first_level + n - 1}: "
+            f"{', '.join(names)}), got {len(lists)}"
+        )
+
+
 def _check_finite(name: str, arr: FloatArray) -> None:
     if not math.isfinite(float(np.sum(arr))):
         bad = np.flatnonzero(~np.isfinite(np.asarray(arr, float)))
@@ -321,13 +338,7 @@ class LevelBuilder:
             NonFiniteInput: q or v not finite.
             ValueError: wrong number of task levels or task sizes.
         """
-        _check_finite("q", q)
-        _check_finite("v", v)
-        if len(tasks_by_level) != 4:
-            raise ValueError(
-                f"tasks_by_level must hold 4 lists (levels 2–5: {', '.join(LEVEL_NAMES[1:])}), "
-                f"got {len(tasks_by_level)}"
-            )
+        _check_state_and_levels(q, v, "tasks_by_level", tasks_by_level, LEVEL_NAMES[1:], 2)
         model = self.model
         nv = model.nv
         k = len(contacts)
@@ -509,13 +520,7 @@ class LevelBuilder:
             NonFiniteInput: q or v not finite.
             ValueError: not three motion levels, or a force reference of the wrong size.
         """
-        _check_finite("q", q)
-        _check_finite("v", v)
-        if len(motion) != 3:
-            raise ValueError(
-                f"motion must hold 3 lists (levels 2–4: {', '.join(LEVEL_NAMES[1:4])}), "
-                f"got {len(motion)}"
-            )
+        _check_state_and_levels(q, v, "motion", motion, LEVEL_NAMES[1:4], 2)
         model = self.model
         nv = model.nv
         k = len(contacts)

@@ -90,11 +90,20 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--gil-switch-us", type=float, default=200.0,
                    help="with --realtime-setup: the interpreter's switch interval [µs] "
                    "(0: keep Python's 5000)")
+    p.add_argument("--telemetry-priority", type=int, default=None,
+                   help="SCHED_FIFO priority of the telemetry publisher thread (default with "
+                   "--realtime-setup: 75, between the loop's 80 and the sim bank's 70; 0: "
+                   "normal scheduling). It shares the interpreter lock with the loop "
+                   "(docs/telemetry.md)")
     p.add_argument("--in-netns", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("-v", "--verbose", action="store_true")
     args = p.parse_args(argv)
     if args.telemetry_rate_hz is not None and not args.telemetry_rate_hz > 0:
         p.error(f"--telemetry-rate-hz must be > 0 [Hz], got {args.telemetry_rate_hz}")
+    if args.telemetry_priority is None:
+        args.telemetry_priority = 75 if args.realtime_setup else 0
+    if not 0 <= args.telemetry_priority <= 99:
+        p.error(f"--telemetry-priority must be 0..99, got {args.telemetry_priority}")
     if args.interface is None:
         args.interface = "virtual" if args.sim else "socketcan"
     if args.interface == "virtual" and not args.sim:
@@ -382,13 +391,15 @@ def run(args: argparse.Namespace) -> int:
                             ) -> tuple[bool, str]:
                     log.info("operator %s: %s %s", operator, command, cargs)
                     return trial.request(command, timeout_s=1.0)  # type: ignore[no-any-return]
-            pub_cfg = None
-            if args.telemetry_rate_hz is not None:
-                from tools.telemetry.publisher import PublisherConfig
-                from tools.telemetry.schema import TOPICS, TopicPolicy
+            from tools.telemetry.publisher import PublisherConfig
+            from tools.telemetry.schema import TOPICS, TopicPolicy
 
+            topics = dict(TOPICS)
+            if args.telemetry_rate_hz is not None:
                 rate = TopicPolicy(rate_hz=float(args.telemetry_rate_hz))
-                pub_cfg = PublisherConfig(topics={**TOPICS, "state": rate, "timing": rate})
+                topics.update(state=rate, timing=rate)
+            pub_cfg = PublisherConfig(topics=topics,
+                                      thread_priority=args.telemetry_priority or None)
             link = RobotLink(desc.name, args.zenoh_config, [listen], handler, args.rrd,
                              description=desc, description_name=str(args.robot),
                              publisher_config=pub_cfg)

@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -36,16 +37,23 @@ from wbc.loop import hold_cpu_latency, sleep_until
 CONFIGS = ("plain", "fifo", "qos", "fifo+qos", "spin")
 
 
-def _sleeping_probe(duration_s: float, rate_hz: float) -> dict[str, float]:
+def _sleeping_probe(duration_s: float, rate_hz: float,
+                    mark_ms: float | None = None) -> dict[str, object]:
     period = 1.0 / rate_hz
     n = int(duration_s * rate_hz)
     late = np.empty(n)
     clock = time.monotonic
+    stop: list[int] = []
+    signal.signal(signal.SIGTERM, lambda signum, frame: stop.append(signum))  # end early
     t0 = clock()
     for k in range(n):
         deadline = t0 + (k + 1) * period
         sleep_until(deadline, clock)
         late[k] = clock() - deadline
+        if stop:
+            n = k + 1
+            late = late[:n]
+            break
     late_ms = late * 1e3
     period_ms = period * 1e3
     return {
@@ -56,6 +64,11 @@ def _sleeping_probe(duration_s: float, rate_hz: float) -> dict[str, float]:
         "late_over_period_fraction": float((late_ms > period_ms).mean()),
         "late_over_10ms": int((late_ms > 10).sum()),
         "late_over_50ms": int((late_ms > 50).sum()),
+        # clock time [s] of each wake-up later than mark_ms (default: a period), i.e. the
+        # deadline plus the lateness: bench_realtime matches the controller's overruns
+        # against these
+        "late_at_s": [float(t0 + (k + 1) * period + late[k]) for k in
+                      np.flatnonzero(late_ms > (period_ms if mark_ms is None else mark_ms))],
     }
 
 
@@ -78,12 +91,17 @@ def _spinning_probe(duration_s: float) -> dict[str, float]:
     }
 
 
-def child(config: str, duration_s: float, rate_hz: float) -> dict[str, object]:
-    """Run one configuration in this process; returns its figures."""
+def child(config: str, duration_s: float, rate_hz: float, priority: int = 80,
+          mark_ms: float | None = None) -> dict[str, object]:
+    """Run one configuration in this process; returns its figures.
+
+    ``priority``: SCHED_FIFO priority of the ``fifo`` configurations; ``mark_ms``: record the
+    times of wake-ups later than this [ms] (default: one period).
+    """
     out: dict[str, object] = {"config": config}
     if "fifo" in config:
         try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(80))
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
         except OSError as exc:
             out["fifo"] = f"not permitted: {exc}"
     if "qos" in config:
@@ -91,7 +109,7 @@ def child(config: str, duration_s: float, rate_hz: float) -> dict[str, object]:
     if config == "spin":
         out.update(_spinning_probe(duration_s))
     else:
-        out.update(_sleeping_probe(duration_s, rate_hz))
+        out.update(_sleeping_probe(duration_s, rate_hz, mark_ms))
     return out
 
 
@@ -104,9 +122,12 @@ def main(argv: list[str] | None = None) -> int:
                     help=f"comma-separated subset of {','.join(CONFIGS)}")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--child", help=argparse.SUPPRESS)
+    ap.add_argument("--priority", type=int, default=80, help="SCHED_FIFO priority (fifo*)")
+    ap.add_argument("--mark-ms", type=float, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
-        print(json.dumps(child(args.child, args.duration, args.rate)))
+        print(json.dumps(child(args.child, args.duration, args.rate, args.priority,
+                               args.mark_ms)))
         return 0
     configs = [c for c in args.configs.split(",") if c]
     unknown = sorted(set(configs) - set(CONFIGS))
@@ -117,10 +138,12 @@ def main(argv: list[str] | None = None) -> int:
                                   "loadavg_start": os.getloadavg()[0], "configs": {}}
     for c in configs:
         proc = subprocess.run([sys.executable, __file__, "--child", c, "--duration",
-                               str(args.duration), "--rate", str(args.rate)],
+                               str(args.duration), "--rate", str(args.rate),
+                               "--priority", str(args.priority)],
                               capture_output=True, text=True, timeout=args.duration * 3 + 60,
                               check=True)
         r = json.loads(proc.stdout.strip().splitlines()[-1])
+        r.pop("late_at_s", None)  # per-event times: only bench_realtime's probe needs them
         results["configs"][c] = r  # type: ignore[index]
         if c == "spin":
             print(f"{c:9s} gaps >1 ms {r['gaps_over_1ms']:5d}, >2.5 ms {r['gaps_over_2_5ms']:4d}, "

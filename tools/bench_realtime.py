@@ -9,14 +9,22 @@ JSON object on the last line.
 
 This is a benchmark, not a test: deadline misses depend on the machine and on what else runs.
 ``--probe`` runs the platform probe of ``tools/bench_jitter.py`` (a do-nothing loop at the same
-rate, in its own process) beside the trial for the same time, so that the misses the machine
-imposes on *any* loop at those moments are printed next to the controller's.
+rate, in its own process, SCHED_FIFO 90: above everything of the trial, so only the machine
+itself can make it late) beside the trial for the same time. It prints the misses the machine
+imposes on *any* loop at those moments next to the controller's, and it marks every moment
+the probe woke more than ``PROBE_MARK_MS`` late. A controller overrun with such a mark within
+``MATCH_WINDOW_S`` of it is *explained by the platform* (the whole VM stalled: the host took the
+vCPUs away); the others are the controller's own (``overruns_own``), the figure to compare
+between configurations on a machine whose stalls vary from minute to minute.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -24,6 +32,31 @@ from pathlib import Path
 from typing import Any
 
 REPO = Path(__file__).resolve().parents[1]
+PROBE_PRIORITY = 90
+"""SCHED_FIFO priority of the probe: above the loop (80) and the sim bank (70)."""
+PROBE_MARK_MS = 0.5
+"""A probe wake-up later than this [ms] marks a platform stall."""
+MATCH_WINDOW_S = (-0.010, 0.005)
+"""An overrun at t is explained by a probe mark in [t − 10 ms, t + 5 ms] (a stall ends at the
+mark; the tick it hit ends up to a tick later)."""
+
+
+def split_overruns(overrun_at_s: list[float], marks_s: list[float],
+                   window_s: tuple[float, float] = MATCH_WINDOW_S) -> tuple[int, int]:
+    """Count overruns (clock times [s]) with and without a probe mark in the window.
+
+    Returns:
+        ``(explained, own)``: overruns with a mark within ``window_s`` of them, and the rest.
+    """
+    import bisect
+
+    marks = sorted(marks_s)
+    explained = 0
+    for t in overrun_at_s:
+        i = bisect.bisect_left(marks, t + window_s[0])
+        if i < len(marks) and marks[i] <= t + window_s[1]:
+            explained += 1
+    return explained, len(overrun_at_s) - explained
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -40,19 +73,71 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="passed to run_robot (with --fifo): GIL switch interval [µs], 0: Python's")
     p.add_argument("--telemetry-rate-hz", type=float, default=None,
                    help="passed to run_robot: rate of the state and timing topics [Hz]")
+    p.add_argument("--telemetry-priority", type=int, default=None,
+                   help="passed to run_robot: SCHED_FIFO priority of the publisher thread "
+                   "(0: normal scheduling; default run_robot's)")
     p.add_argument("--telemetry", action="store_true",
                    help="publish telemetry with nobody subscribed (the detached baseline)")
     p.add_argument("--viewer", action="store_true",
                    help="publish telemetry and record it with the viewer child (--rrd in a "
                    "temporary directory): the loop's misses with the viewer attached")
+    p.add_argument("--stalled", action="store_true",
+                   help="publish telemetry to a subscriber that receives the first state "
+                   "message and then freezes (SIGSTOP): the loop's misses with a stalled "
+                   "subscriber (TCP back-pressure on the publisher)")
+    p.add_argument("--_stalled-subscriber", dest="stalled_subscriber", default=None,
+                   help=argparse.SUPPRESS)
+    p.add_argument("--robot-name", default="anymal_b", help=argparse.SUPPRESS)
     p.add_argument("--probe", action="store_true",
                    help="run a do-nothing loop at the same rate beside it (the platform floor)")
     p.add_argument("--json", action="store_true")
     return p.parse_args(argv)
 
 
+def stalled_subscriber(endpoint: str, robot: str) -> int:
+    """Subscribe to every telemetry topic of ``robot`` at ``endpoint``, then freeze.
+
+    After the first message it stops itself (SIGSTOP), so that its socket stops reading; it
+    runs until killed.
+    """
+    import threading
+
+    import zenoh
+
+    sys.path.insert(0, str(REPO))
+
+    from tools.telemetry.schema import topic_key
+    from tools.telemetry.zenoh_config import load_config
+
+    got = threading.Event()
+    # peer: retries the connection until the robot listens; it listens on a free port itself
+    session = zenoh.open(load_config(None, connect=[endpoint], listen=["tcp/127.0.0.1:0"]))
+    sub = session.declare_subscriber(topic_key(robot, "*"), lambda _sample: got.set())
+    if not got.wait(300.0):
+        print("stalled subscriber: no telemetry within 300 s", file=sys.stderr)
+        return 1
+    os.kill(os.getpid(), signal.SIGSTOP)
+    sub.undeclare()  # only reached after SIGCONT
+    session.close()
+    return 0
+
+
+def _proc_state(pid: int) -> str:
+    """The state letter of a process (``T``: stopped), ``gone`` if it exited."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return "gone"
+    return stat[stat.rindex(")") + 2:].split()[0]
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """Run the two-process realtime trial; return its figures."""
+    with contextlib.ExitStack() as stack:
+        return _run(args, stack)
+
+
+def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="prong-bench-rt-") as tmp:
         summary = Path(tmp) / "summary.json"
         cmd = [sys.executable, str(REPO / "deploy" / "run_robot.py"), "--sim", "--interface",
@@ -63,26 +148,52 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             cmd.append("--realtime-setup")
         if args.viewer:
             cmd += ["--rrd", str(Path(tmp) / "run.rrd")]
-        elif args.telemetry:
+        elif args.telemetry or args.stalled:
             cmd.append("--telemetry")
         if args.telemetry_rate_hz is not None:
             cmd += ["--telemetry-rate-hz", str(args.telemetry_rate_hz)]
         if args.gil_switch_us is not None:
             cmd += ["--gil-switch-us", str(args.gil_switch_us)]
+        if args.telemetry_priority is not None:
+            cmd += ["--telemetry-priority", str(args.telemetry_priority)]
         probe = None
         if args.probe:
             probe = subprocess.Popen(
-                [sys.executable, str(REPO / "tools" / "bench_jitter.py"), "--child", "plain",
-                 "--duration", str(args.duration + 5.0), "--rate", str(args.rate)],
+                [sys.executable, str(REPO / "tools" / "bench_jitter.py"), "--child", "fifo",
+                 "--priority", str(PROBE_PRIORITY), "--mark-ms", str(PROBE_MARK_MS),
+                 "--duration", str(args.duration + 60.0), "--rate", str(args.rate)],
                 stdout=subprocess.PIPE, text=True)
+        if args.stalled:
+            # run_robot and the subscriber in one namespace made here (run_robot makes its
+            # own otherwise), so that the subscriber reaches the robot's loopback endpoint
+            from hal.netns import NetNamespace
+
+            ns = stack.enter_context(NetNamespace())
+            endpoint = "tcp/127.0.0.1:7447"
+            cmd = ns.command([*cmd, "--in-netns", "--listen", endpoint])
+            sub = subprocess.Popen(
+                ns.command([sys.executable, str(Path(__file__).resolve()),
+                            "--_stalled-subscriber", endpoint, "--robot-name",
+                            args.robot_name]), cwd=REPO, start_new_session=True)
+
+            def _kill_subscriber() -> None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(sub.pid, signal.SIGKILL)
+                sub.wait(30)
+
+            stack.callback(_kill_subscriber)
+        stalled_state: str | None = None
         try:
             proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True,
                                   timeout=args.duration * 4 + 120)
+            if args.stalled:
+                stalled_state = _proc_state(sub.pid)
         finally:
             probe_out: dict[str, Any] | None = None
             if probe is not None:
                 try:
-                    out, _ = probe.communicate(timeout=args.duration + 60)
+                    probe.terminate()  # it prints what it measured so far
+                    out, _ = probe.communicate(timeout=60)
                     probe_out = json.loads(out.strip().splitlines()[-1])
                 except (subprocess.TimeoutExpired, ValueError, IndexError):
                     probe.kill()
@@ -94,16 +205,28 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         rrd_bytes = (Path(tmp) / "run.rrd").stat().st_size if args.viewer and \
             (Path(tmp) / "run.rrd").exists() else None
     loop = s.get("loop", {})
+    overrun_at = list(loop.pop("overrun_at_s", []) or [])
+    own = None
+    if probe_out is not None:
+        marks = list(probe_out.pop("late_at_s", []))
+        _explained, own = split_overruns(overrun_at, marks)
+        probe_out["marks"] = len(marks)
     viewer = (s.get("telemetry") or {}).get("viewer") or {}
     topics = ((viewer.get("summary") or {}).get("topics") or {}).get("state") or {}
     return {
         "exit_code": proc.returncode, "exit_reason": s.get("exit_reason"),
         "duration_s": args.duration, "rate_hz": args.rate, "suf_rate_hz": args.suf_rate,
         "fifo": args.fifo,
+        "telemetry": ("viewer" if args.viewer else "stalled" if args.stalled
+                      else "detached" if args.telemetry else "none"),
+        "stalled_subscriber_frozen": stalled_state,
         "phases": [p["phase"] for p in s.get("phases", [])],
         "ticks": loop.get("ticks"), "overruns": loop.get("overruns"),
         "skipped": loop.get("skipped"),
         "deadline_miss_percent": 100.0 * float(loop.get("deadline_miss_fraction", 0.0)),
+        "overruns_own": own,
+        "own_miss_percent": (None if own is None
+                             else 100.0 * own / max(int(loop.get("ticks") or 0), 1)),
         "min_slack_ms": loop.get("min_slack_ms"),
         "stage_time_ms": s.get("stage_time_ms"),
         "can": {k: s.get("can", {}).get(k) for k in ("lost", "late", "duplicated", "malformed")},
@@ -121,6 +244,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> int:
     """Run and print."""
     args = parse_args(argv)
+    if args.stalled_subscriber:
+        return stalled_subscriber(args.stalled_subscriber, args.robot_name)
     out = run(args)
     if not args.json:
         print(f"realtime {args.duration:.0f} s at {args.rate:.0f} Hz: deadline misses "
@@ -131,9 +256,14 @@ def main(argv: list[str] | None = None) -> int:
                   f"max {v['max_ms']:.1f} ms")
         pr = out["platform_probe"]
         if pr:
-            print(f"platform probe (a do-nothing {args.rate:.0f} Hz loop beside it): woke later "
-                  f"than a period {100 * pr['late_over_period_fraction']:.2f} %, max "
-                  f"{pr['late_max_ms']:.1f} ms, >50 ms {pr['late_over_50ms']}")
+            print(f"platform probe (a do-nothing {args.rate:.0f} Hz loop beside it, FIFO "
+                  f"{PROBE_PRIORITY}): woke later than a period "
+                  f"{100 * pr['late_over_period_fraction']:.2f} %, max "
+                  f"{pr['late_max_ms']:.1f} ms, >50 ms {pr['late_over_50ms']}; "
+                  f"{pr['marks']} stall marks (> {PROBE_MARK_MS} ms late)")
+            print(f"controller's own overruns (no stall mark within "
+                  f"{-1e3 * MATCH_WINDOW_S[0]:.0f} ms before / {1e3 * MATCH_WINDOW_S[1]:.0f} ms "
+                  f"after): {out['overruns_own']} = {out['own_miss_percent']:.2f} %")
     print(json.dumps(out))
     return 0
 

@@ -98,6 +98,10 @@ class StageTimer:
         return out
 
 
+MAX_OVERRUN_TIMES = 100_000
+"""Overrun times kept by :class:`LoopStats` (bounded: the loop never grows without limit)."""
+
+
 @dataclass
 class LoopStats:
     """Health of the loop (cumulative)."""
@@ -111,6 +115,10 @@ class LoopStats:
     """Smallest time left before a deadline at the end of a tick [s]."""
     realtime: dict[str, object] = field(default_factory=dict)
     """What the real-time setup obtained (SCHED_FIFO, affinity, mlockall)."""
+    overrun_at_s: list[float] = field(default_factory=list)
+    """Clock time [s] at the end of each overrun tick (the first ``MAX_OVERRUN_TIMES``): lets
+    a benchmark tell the loop's own misses from whole-machine stalls seen by a probe at the
+    same moments (tools/bench_realtime.py)."""
 
     def as_dict(self) -> dict[str, object]:
         """JSON-able copy."""
@@ -118,7 +126,7 @@ class LoopStats:
                 "deadline_miss_fraction": self.overruns / max(self.ticks, 1),
                 "min_slack_ms": (None if math.isinf(self.min_slack_s)
                                  else 1e3 * self.min_slack_s),
-                "realtime": self.realtime}
+                "realtime": self.realtime, "overrun_at_s": list(self.overrun_at_s)}
 
 
 #: The open /dev/cpu_dma_latency request (kept for the life of the process: closing the file
@@ -267,6 +275,8 @@ class ControlLoop:
                 stats.min_slack_s = min(stats.min_slack_s, slack)
                 if slack < 0.0:
                     stats.overruns += 1
+                    if len(stats.overrun_at_s) < MAX_OVERRUN_TIMES:
+                        stats.overrun_at_s.append(end)
                     behind = int(-slack // self.period_s)
                     if behind:
                         stats.skipped += behind

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import threading
 import time
 from collections import deque
@@ -69,6 +70,13 @@ class PublisherConfig:
             costs a futex call and contends for the event's lock with the waking thread
             (measured: enqueue wall p99 up to 0.3 ms with per-tick wake-ups, tools/
             bench_telemetry.py); polling adds at most this much latency.
+        thread_priority: Run the publisher thread under SCHED_FIFO at this priority (1..99);
+            ``None``: normal scheduling. With a SCHED_FIFO control loop in the same process,
+            give it a priority below the loop's and above every other real-time task on the
+            machine (priority ceiling for the interpreter lock): a normal-priority thread
+            preempted while it holds the lock keeps the loop waiting until the scheduler
+            runs it again (measured: docs/telemetry.md). Not permitted: logged, normal
+            scheduling.
     """
 
     queue_length: int = 256
@@ -77,6 +85,7 @@ class PublisherConfig:
     meta_period_s: float = 1.0
     dims: tuple[int, int, int] | None = None
     poll_period_s: float = 0.002
+    thread_priority: int | None = None
 
     def __post_init__(self) -> None:
         if self.queue_length < 1:
@@ -94,6 +103,9 @@ class PublisherConfig:
             raise ValueError(f"meta_period_s: must be > 0 s, got {self.meta_period_s}")
         if not 0 < self.poll_period_s <= 1.0:
             raise ValueError(f"poll_period_s: must be in (0, 1] s, got {self.poll_period_s}")
+        if self.thread_priority is not None and not 1 <= self.thread_priority <= 99:
+            raise ValueError(f"thread_priority: SCHED_FIFO priority 1..99, got "
+                             f"{self.thread_priority}")
 
 
 @dataclass
@@ -163,6 +175,8 @@ class TelemetryPublisher:
         self._thread: threading.Thread | None = None
         self._drain_lock = threading.Lock()
         self._closed = False
+        self.scheduling = "normal"
+        """Scheduling of the publisher thread once started (``thread_priority``)."""
 
     # ---------------------------------------------------------------- loop thread
 
@@ -256,6 +270,14 @@ class TelemetryPublisher:
     # ---------------------------------------------------------------- publishing thread
 
     def _run(self) -> None:
+        prio = self.config.thread_priority
+        if prio is not None:
+            try:  # pid 0: this thread only (Linux)
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+                self.scheduling = f"SCHED_FIFO {prio}"
+            except (OSError, AttributeError) as exc:
+                self.scheduling = f"normal (SCHED_FIFO {prio} not permitted: {exc})"
+                log.warning("telemetry publisher: %s", self.scheduling)
         last_meta = time.monotonic()
         while not self._stop.is_set():
             self._wake.wait(self.config.poll_period_s)  # set only by stop()

@@ -24,6 +24,7 @@ counters and the loop's stage timer.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
@@ -159,10 +160,7 @@ class RobotLink:
             if cfg.dims is None:
                 desc = self._desc()
                 n = int(desc.n_joints)
-                cfg = PublisherConfig(queue_length=cfg.queue_length,
-                                      event_queue_length=cfg.event_queue_length,
-                                      topics=cfg.topics, meta_period_s=cfg.meta_period_s,
-                                      dims=(7 + n, 6 + n, n), poll_period_s=cfg.poll_period_s)
+                cfg = dataclasses.replace(cfg, dims=(7 + n, 6 + n, n))
             self.publisher = TelemetryPublisher(self.session, self.robot, cfg)
             self.publisher.start()
             if self.command_handler is not None:
@@ -242,6 +240,7 @@ class RobotLink:
                                "published_while_not_running": self._not_running}
         if self.publisher is not None:
             out["publisher"] = dict(self.publisher.stats().__dict__)
+            out["publisher"]["scheduling"] = self.publisher.scheduling
         if self.commands is not None:
             out["commands"] = {"served": self.commands.served,
                                "refused": self.commands.refused}

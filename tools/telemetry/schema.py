@@ -22,6 +22,7 @@ the bus bit rate.
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -261,6 +262,23 @@ def change_key(topic: str, s: TelemetrySnapshot) -> object:
 # Encoding
 
 
+_PACKERS = threading.local()
+
+
+def _packers() -> tuple[msgpack.Packer, msgpack.Packer]:
+    """Return the calling thread's (message, array) packers.
+
+    ``msgpack.packb`` builds a Packer per call, the largest part of encoding a message of
+    small arrays; a Packer is not thread-safe, hence one pair per thread.
+    """
+    p = getattr(_PACKERS, "p", None)
+    if p is None:
+        p = (msgpack.Packer(default=_default, use_bin_type=True),
+             msgpack.Packer(use_bin_type=True))
+        _PACKERS.p = p
+    return p
+
+
 def _default(obj: Any) -> Any:
     if isinstance(obj, np.ndarray):
         arr = np.ascontiguousarray(obj)
@@ -269,7 +287,7 @@ def _default(obj: Any) -> Any:
         dtype = arr.dtype.str
         if dtype[0] not in "<|":
             dtype = "<" + dtype[1:]
-        payload = msgpack.packb([dtype, list(arr.shape), arr.tobytes()], use_bin_type=True)
+        payload = _packers()[1].pack([dtype, list(arr.shape), arr.tobytes()])
         return msgpack.ExtType(ARRAY_EXT_CODE, payload)
     if isinstance(obj, np.integer):
         return int(obj)
@@ -308,9 +326,14 @@ class Message:
 def encode_message(topic: str, seq: int, tick: int, time_s: float,
                    fields: Mapping[str, Any]) -> bytes:
     """Serialise one topic message (see the module docstring for the layout)."""
-    return msgpack.packb({"v": SCHEMA_VERSION, "topic": topic, "seq": int(seq),
-                          "tick": int(tick), "t": float(time_s), "f": fields},
-                         default=_default, use_bin_type=True)
+    packer = _packers()[0]
+    try:
+        out: bytes = packer.pack({"v": SCHEMA_VERSION, "topic": topic, "seq": int(seq),
+                                  "tick": int(tick), "t": float(time_s), "f": fields})
+    except BaseException:
+        packer.reset()  # a failed pack leaves partial bytes in the buffer
+        raise
+    return out
 
 
 def decode_message(data: bytes | bytearray | memoryview) -> Message:

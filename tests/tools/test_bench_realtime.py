@@ -1,0 +1,94 @@
+"""The realtime benchmark's bookkeeping: overrun times, probe marks, and their matching."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from tools.bench_realtime import MATCH_WINDOW_S, split_overruns
+from wbc.loop import ControlLoop
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+class _Clock:
+    """A clock the handler advances: each tick takes what the script says [s]."""
+
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+class _Bus:
+    def receive(self, timeout_s: float = 0.0):
+        return None, None
+
+    def send(self, cmd) -> None:
+        pass
+
+
+def test_the_loop_records_the_time_of_each_overrun(monkeypatch):
+    clock = _Clock()
+    period = 1.0 / 400.0
+    slow = {3, 7, 8}
+
+    slow_ends: list[float] = []
+
+    def handler(tick, t_s, state, imu, timer):
+        clock.t += 3 * period if tick in slow else 0.2 * period
+        if tick in slow:
+            slow_ends.append(clock.t)
+
+    def fake_sleep_until(deadline, clk):  # the fake clock jumps to the deadline
+        clock.t = max(clock.t, deadline)
+
+    monkeypatch.setattr("wbc.loop.sleep_until", fake_sleep_until)
+    loop = ControlLoop(_Bus(), handler, 400.0, pacing="realtime", clock=clock)
+    loop.run(duration_s=12 * period)
+    # one time per overrun, on the loop's clock, in order; every slow tick is among them
+    # (a tick right after a slow one may overrun too: the schedule catches up)
+    assert loop.stats.overruns == len(loop.stats.overrun_at_s) >= len(slow)
+    assert loop.stats.overrun_at_s == sorted(loop.stats.overrun_at_s)
+    assert set(slow_ends) <= set(loop.stats.overrun_at_s)
+    assert loop.stats.as_dict()["overrun_at_s"] == loop.stats.overrun_at_s
+
+
+def test_split_overruns_matches_marks_in_the_window():
+    lo, hi = MATCH_WINDOW_S
+    overruns = [10.0, 20.0, 30.0, 40.0]
+    marks = [10.0 + lo + 1e-4,   # just inside before 10.0
+             20.0 + hi + 1e-3,   # just after the window of 20.0
+             29.99,              # inside for 30.0
+             1.0]
+    explained, own = split_overruns(overruns, marks)
+    assert (explained, own) == (2, 2)
+    assert split_overruns(overruns, []) == (0, 4)
+    assert split_overruns([], marks) == (0, 0)
+
+
+def test_probe_marks_late_wakeups_and_stops_early_on_sigterm():
+    proc = subprocess.Popen(
+        [sys.executable, str(REPO / "tools" / "bench_jitter.py"), "--child", "plain",
+         "--duration", "120", "--rate", "400", "--mark-ms", "0"],
+        stdout=subprocess.PIPE, text=True, cwd=REPO)
+    try:
+        time.sleep(1.5)
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=30)
+        assert time.monotonic() - t0 < 30
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+    r = json.loads(out.strip().splitlines()[-1])
+    assert 0 < r["wakeups"] < 120 * 400  # ended early, with what it had measured
+    # mark 0 ms: every wake-up after its deadline is marked, at the monotonic clock
+    assert 0 < len(r["late_at_s"]) <= r["wakeups"]
+    assert all(t <= time.monotonic() for t in r["late_at_s"])

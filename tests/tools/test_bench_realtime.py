@@ -79,10 +79,8 @@ def test_probe_marks_late_wakeups_and_stops_early_on_sigterm():
         stdout=subprocess.PIPE, text=True, cwd=REPO)
     try:
         time.sleep(1.5)
-        t0 = time.monotonic()
         proc.send_signal(signal.SIGTERM)
-        out, _ = proc.communicate(timeout=30)
-        assert time.monotonic() - t0 < 30
+        out, _ = proc.communicate(timeout=30)  # it would run 120 s without the early stop
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -90,11 +90,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--gil-switch-us", type=float, default=200.0,
                    help="with --realtime-setup: the interpreter's switch interval [µs] "
                    "(0: keep Python's 5000)")
-    p.add_argument("--telemetry-priority", type=int, default=None,
-                   help="SCHED_FIFO priority of the telemetry publisher thread (default with "
-                   "--realtime-setup: 75, between the loop's 80 and the sim bank's 70; 0: "
-                   "normal scheduling). It shares the interpreter lock with the loop "
+    p.add_argument("--telemetry-isolation", choices=("process", "thread"), default="process",
+                   help="where the Zenoh session, the telemetry publisher and the command "
+                   "queryable run: their own process fed by a shared-memory ring (default: "
+                   "they never hold the loop's interpreter lock), or threads of this process "
                    "(docs/telemetry.md)")
+    p.add_argument("--telemetry-priority", type=int, default=None,
+                   help="with --telemetry-isolation thread: SCHED_FIFO priority of the "
+                   "publisher thread (default with --realtime-setup: 75, between the loop's "
+                   "80 and the sim bank's 70; 0: normal scheduling)")
     p.add_argument("--in-netns", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("-v", "--verbose", action="store_true")
     args = p.parse_args(argv)
@@ -402,7 +406,7 @@ def run(args: argparse.Namespace) -> int:
                                       thread_priority=args.telemetry_priority or None)
             link = RobotLink(desc.name, args.zenoh_config, [listen], handler, args.rrd,
                              description=desc, description_name=str(args.robot),
-                             publisher_config=pub_cfg)
+                             publisher_config=pub_cfg, isolation=args.telemetry_isolation)
             try:
                 link.start()
             except Exception as exc:

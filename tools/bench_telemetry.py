@@ -404,27 +404,6 @@ class Probe:
                 log.error("probe %d did not die", self.proc.pid)
 
 
-def wait_matching(session: Any, robot: str, timeout_s: float) -> bool:
-    """Wait until a subscriber matches the robot's ``state`` key (or the timeout)."""
-    from tools.telemetry.robot_link import subscriber_matches
-    from tools.telemetry.schema import topic_key
-
-    probe = session.declare_publisher(topic_key(robot, "state"))
-    try:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if subscriber_matches(probe):
-                return True
-            time.sleep(0.02)
-        return False
-    finally:
-        probe.undeclare()
-
-
-# ---------------------------------------------------------------------------------------------
-# sections
-
-
 def scenario(name: str, desc: Any, pool: SnapshotPool, args: argparse.Namespace,
              work: Path) -> dict[str, Any]:
     """Run one loop scenario (see the module docstring)."""
@@ -437,13 +416,13 @@ def scenario(name: str, desc: Any, pool: SnapshotPool, args: argparse.Namespace,
     endpoint = tcp_endpoint(free_tcp_port())
     rrd = work / f"{name}.rrd" if name == "viewer" else None
     link = RobotLink(args.robot, None, [endpoint], None, rrd, description=desc,
-                     viewer_nice=args.viewer_nice)
+                     viewer_nice=args.viewer_nice, isolation=args.isolation)
     probe: Probe | None = None
     try:
         link.start()
         if name in ("stalled", "probe"):
             probe = Probe(endpoint, work, args.robot, args.ring, nice=args.viewer_nice)
-            if not wait_matching(link.session, args.robot, 30.0):
+            if not link.wait_matching(30.0):
                 raise RuntimeError("probe never matched")
             if name == "stalled":
                 os.killpg(probe.proc.pid, signal.SIGSTOP)
@@ -500,6 +479,7 @@ def latency_summary(runs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
 def throughput(desc: Any, pool: SnapshotPool, args: argparse.Namespace, work: Path,
                rate_per_s: float) -> dict[str, Any]:
     """Offer the probe ``--flood-n`` snapshots at ``rate_per_s``; what it logged, how fast."""
+    from tools.telemetry.packing import RingSizes
     from tools.telemetry.publisher import PublisherConfig
     from tools.telemetry.robot_link import RobotLink
     from tools.telemetry.zenoh_config import free_tcp_port, tcp_endpoint
@@ -509,13 +489,14 @@ def throughput(desc: Any, pool: SnapshotPool, args: argparse.Namespace, work: Pa
     endpoint = tcp_endpoint(free_tcp_port())
     link = RobotLink(args.robot, None, [endpoint], None, None, description=desc,
                      publisher_config=PublisherConfig(queue_length=n + 1,
-                                                      dims=(7 + nj, 6 + nj, nj)))
+                                                      dims=(7 + nj, 6 + nj, nj)),
+                     isolation=args.isolation, ring_sizes=RingSizes(state_slots=n + 1))
     probe: Probe | None = None
     try:
         link.start()
         probe = Probe(endpoint, work, args.robot, ring=max(args.ring, 8 * n),
                       nice=args.viewer_nice)
-        if not wait_matching(link.session, args.robot, 30.0):
+        if not link.wait_matching(30.0):
             raise RuntimeError("probe never matched")
         period = 1.0 / rate_per_s
         t0 = time.monotonic()
@@ -560,7 +541,7 @@ def run_benchmark(args: argparse.Namespace) -> dict[str, Any]:
         "params": {k: v for k, v in vars(args).items()
                    if k in ("rate", "duration", "work_us", "flood_n", "flood_rates", "ring",
                              "rounds", "viewer_nice", "fifo", "gc_freeze",
-                             "switch_interval_us")},
+                             "switch_interval_us", "isolation")},
     }
     from importlib.metadata import version
 
@@ -700,6 +681,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
                    help="sys.setswitchinterval for the loop's process [µs] (0: Python's 5000)")
     p.add_argument("--viewer-nice", type=int, default=10,
                    help="niceness of the viewer and probe processes (0: same as the loop)")
+    p.add_argument("--isolation", choices=("process", "thread"), default="process",
+                   help="RobotLink isolation: the telemetry process fed by a shared-memory "
+                   "ring (default, as run_robot) or a publisher thread in the loop's process")
     p.add_argument("--quick", action="store_true", help="tiny sizes (figures not meaningful)")
     p.add_argument("--_probe", dest="probe", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--connect", default=None, help=argparse.SUPPRESS)

@@ -14,6 +14,8 @@ import zenoh
 from tools.operator.client import send_command
 from tools.operator.protocol import CommandReply, command_key
 from tools.operator.server import CommandServer
+from tools.telemetry.link_process import LinkProcess
+from tools.telemetry.publisher import PublisherConfig
 from tools.telemetry.zenoh_config import ZENOH_DIR, free_tcp_port, load_config, set_key
 
 ROBOT = "anymal_b"
@@ -56,9 +58,15 @@ class PhaseMachine:
             return True, f"-> {target}"
 
 
-@pytest.fixture
-def secure_robot(tmp_path: Path, certs: dict[str, Path]) -> Iterator[tuple[str, PhaseMachine,
-                                                                         CommandServer]]:
+@pytest.fixture(params=["in_process", "link_process"])
+def secure_robot(request: pytest.FixtureRequest, tmp_path: Path,
+                 certs: dict[str, Path]) -> Iterator[tuple[str, PhaseMachine, object]]:
+    """The robot's session with the production config, serving commands to a phase machine.
+
+    ``in_process``: a CommandServer on a session of this process. ``link_process``: the
+    telemetry process of run_robot (its own session from the same config file), forwarding
+    each command to the handler in this process over its socketpair.
+    """
     users = tmp_path / "users.txt"
     users.write_text("".join(f"{u}:{p}\n" for u, p in USERS.items()))
     users.chmod(0o600)
@@ -68,8 +76,20 @@ def secure_robot(tmp_path: Path, certs: dict[str, Path]) -> Iterator[tuple[str, 
     set_key(conf, "transport/link/tls/listen_private_key", str(certs["robot-key"]))
     set_key(conf, "transport/link/tls/listen_certificate", str(certs["robot"]))
     set_key(conf, "transport/auth/usrpwd/dictionary_file", str(users))
-    session = zenoh.open(conf)
     machine = PhaseMachine()
+    if request.param == "link_process":
+        conf_file = tmp_path / "robot-test.json5"
+        conf_file.write_text(str(conf))
+        link = LinkProcess(ROBOT, conf_file, [], PublisherConfig(), machine,
+                           log_dir=tmp_path / "link", command_rate_per_s=1.0, command_burst=2)
+        link.start()
+        try:
+            yield f"tls/127.0.0.1:{port}", machine, link
+        finally:
+            link.stop()
+        assert link.exit_code == 0, link.stderr_tail()
+        return
+    session = zenoh.open(conf)
     server = CommandServer(session, ROBOT, machine, rate_per_s=1.0, burst=2)
     server.start()
     try:

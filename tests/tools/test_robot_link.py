@@ -53,7 +53,8 @@ def _rebuilt(gen: SyntheticTelemetry, k: int):
 
 
 @pytest.mark.slow
-def test_robot_link_records_what_was_published(tmp_path, anymal):
+@pytest.mark.parametrize("isolation", ["process", "thread"])
+def test_robot_link_records_what_was_published(tmp_path, anymal, isolation):
     endpoint = tcp_endpoint(free_tcp_port())
     rrd = tmp_path / "link.rrd"
     commands: list[tuple[str, str]] = []
@@ -64,7 +65,7 @@ def test_robot_link_records_what_was_published(tmp_path, anymal):
 
     gen = SyntheticTelemetry(anymal)
     link = RobotLink(ROBOT, None, [endpoint], handler, rrd, description=anymal,
-                     viewer_log_dir=tmp_path / "viewer")
+                     viewer_log_dir=tmp_path / "viewer", isolation=isolation)
     try:
         link.start()
         viewer_pid = link.stats()["viewer"]["pid"]
@@ -109,8 +110,10 @@ def test_robot_link_records_what_was_published(tmp_path, anymal):
     assert len(meshes) == pub["published"]["rfp"] >= 1
 
 
-def test_publish_before_start_and_after_stop_is_counted_not_raised(anymal):
-    link = RobotLink(ROBOT, None, [tcp_endpoint(free_tcp_port())], description=anymal)
+@pytest.mark.parametrize("isolation", ["process", "thread"])
+def test_publish_before_start_and_after_stop_is_counted_not_raised(anymal, isolation):
+    link = RobotLink(ROBOT, None, [tcp_endpoint(free_tcp_port())], description=anymal,
+                     isolation=isolation)
     snap = SyntheticTelemetry(anymal).snapshot(0)
     link.publish(snap)
     link.start()

@@ -23,7 +23,7 @@ import os
 import threading
 import time
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Any
@@ -173,6 +173,7 @@ class TelemetryPublisher:
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._feed: Callable[[], object] | None = None
         self._drain_lock = threading.Lock()
         self._closed = False
         self.scheduling = "normal"
@@ -180,23 +181,36 @@ class TelemetryPublisher:
 
     # ---------------------------------------------------------------- loop thread
 
-    def enqueue(self, snapshot: TelemetrySnapshot, *, copy: bool = True) -> None:
+    def enqueue(self, snapshot: TelemetrySnapshot, *, copy: bool = True,
+                index: int | None = None) -> None:
         """Queue one snapshot without blocking (call from the control loop, once per tick).
 
         Args:
             snapshot: This tick's snapshot.
             copy: Copy the arrays (default). Pass ``False`` when the caller builds a fresh
                 snapshot each tick and never mutates it afterwards (ownership passes here).
+            index: The snapshot's index in the producer's count (0, 1, ...) when it comes
+                from another queue that may itself have lost some (the shared-memory ring of
+                :mod:`tools.telemetry.link_process`): gaps count as dropped. ``None``: the
+                next index.
         """
         snap = snapshot.copy() if copy else snapshot
-        n = self._n_enqueued
+        n = self._n_enqueued if index is None else index
         self._n_enqueued = n + 1
         self._queue.append((n, snap))  # deque.append is atomic; a full deque drops the oldest
         if snap.events:
-            k = self._n_event_batches
-            self._n_event_batches = k + 1
-            self._events.append((k, snap.tick, snap.time_s, snap.events))
+            self.enqueue_events(snap.tick, snap.time_s, snap.events)
         # No wake-up: the publisher thread polls (PublisherConfig.poll_period_s).
+
+    def enqueue_events(self, tick: int, time_s: float, events: list[SafetyEvent],
+                       index: int | None = None) -> None:
+        """Queue one tick's safety events (never dropped with state snapshots).
+
+        ``index`` as in :meth:`enqueue`, counted per event batch.
+        """
+        k = self._n_event_batches if index is None else index
+        self._n_event_batches = k + 1
+        self._events.append((k, tick, time_s, events))
 
     # ---------------------------------------------------------------- lifetime
 
@@ -213,10 +227,16 @@ class TelemetryPublisher:
                 priority=_PRIORITY.get(topic, zenoh.Priority.DATA),
             )
 
-    def start(self) -> None:
-        """Declare the publishers and start the publisher thread (daemon, named)."""
+    def start(self, feed: Callable[[], object] | None = None) -> None:
+        """Declare the publishers and start the publisher thread (daemon, named).
+
+        Args:
+            feed: Called on the publisher thread before each drain (and once more after
+                :meth:`stop`), to :meth:`enqueue` what another queue holds.
+        """
         if self._thread is not None:
             raise RuntimeError("TelemetryPublisher: already started")
+        self._feed = feed
         self.declare()
         self._thread = threading.Thread(target=self._run, name=f"telemetry-{self.robot}",
                                         daemon=True)
@@ -282,6 +302,8 @@ class TelemetryPublisher:
         while not self._stop.is_set():
             self._wake.wait(self.config.poll_period_s)  # set only by stop()
             try:
+                if self._feed is not None:
+                    self._feed()
                 self.drain()
                 now = time.monotonic()
                 if now - last_meta >= self.config.meta_period_s:
@@ -289,6 +311,11 @@ class TelemetryPublisher:
                     self._publish_meta(final=False)
             except Exception:  # the thread must survive anything a snapshot can cause
                 log.exception("telemetry publisher: unexpected error (continuing)")
+        if self._feed is not None:
+            try:
+                self._feed()
+            except Exception:
+                log.exception("telemetry publisher: final feed")
         self.drain()
         self._publish_meta(final=True)
 

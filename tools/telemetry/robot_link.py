@@ -4,7 +4,7 @@
 
     link = RobotLink("anymal_b", None, ["tcp/127.0.0.1:7447"], handler, Path("trial.rrd"),
                      description=desc)
-    link.start()                       # session, publisher, command server, viewer child
+    link.start()                       # telemetry process, viewer child
     try:
         loop = ControlLoop(..., after_tick=lambda tick, t, timer: link.publish(
             snapshot_from_loop(...)))
@@ -12,9 +12,13 @@
     finally:
         link.stop()                    # final meta, the viewer finishes the .rrd, session closed
 
-:meth:`RobotLink.publish` is the only call of the control loop: a deque append that never
-blocks (see :class:`~tools.telemetry.publisher.TelemetryPublisher`). Everything else runs on
-threads or in the viewer process that the link starts and stops.
+:meth:`RobotLink.publish` is the only call of the control loop. By default (``isolation=
+"process"``) it writes the snapshot into a shared-memory ring read by the telemetry process
+(:mod:`tools.telemetry.link_process`), which owns the Zenoh session, the publisher and the
+command queryable: no telemetry code holds the loop's interpreter lock. ``isolation="thread"``
+keeps the session, a publisher thread and the command server in this process (a deque append
+per tick, see :class:`~tools.telemetry.publisher.TelemetryPublisher`): simpler, for tools and
+tests without a control loop.
 
 :func:`snapshot_from_loop` builds a :class:`~tools.telemetry.schema.TelemetrySnapshot` from the
 controller's own data with fresh float64 copies (so the snapshot can be handed over without
@@ -44,6 +48,8 @@ import numpy as np
 import numpy.typing as npt
 import zenoh
 
+from tools.telemetry.link_process import LinkProcess, LinkProcessError
+from tools.telemetry.packing import RingSizes
 from tools.telemetry.publisher import PublisherConfig, TelemetryPublisher
 from tools.telemetry.schema import SEVERITIES, Rfp, SafetyEvent, TelemetrySnapshot, topic_key
 from tools.telemetry.zenoh_config import load_config
@@ -51,6 +57,8 @@ from tools.telemetry.zenoh_config import load_config
 log = logging.getLogger(__name__)
 
 REPO = Path(__file__).resolve().parents[2]
+ISOLATIONS = ("process", "thread")
+"""Where the Zenoh session and the publisher run (see :class:`RobotLink`)."""
 CONTACT_THRESHOLD_N = 5.0
 """Default normal-force threshold [N] above which a contact counts as closed."""
 
@@ -91,6 +99,9 @@ class RobotLink:
         viewer_nice: Niceness added to the viewer child (``nice -n``; 0: none). The viewer is
             not real-time; on a small machine it must not take CPU from the control loop
             (tools/bench_telemetry.py measures the loop's overruns with it attached).
+        isolation: ``"process"`` (default): session, publisher and command queryable in the
+            telemetry process; ``"thread"``: in this process (see the module docstring).
+        ring_sizes: Shared-memory ring slots (``isolation="process"``).
     """
 
     def __init__(self, robot: str, zenoh_config_path: Path | None, listen: Sequence[str],
@@ -101,8 +112,13 @@ class RobotLink:
                  publisher_config: PublisherConfig | None = None,
                  viewer_start_timeout_s: float = 90.0, viewer_stop_timeout_s: float = 60.0,
                  viewer_log_dir: Path | None = None, python: str | None = None,
-                 viewer_nice: int = 10, viewer_idle: bool = True) -> None:
+                 viewer_nice: int = 10, viewer_idle: bool = True,
+                 isolation: str = "process", ring_sizes: RingSizes | None = None) -> None:
         topic_key(robot, "state")  # validates the name
+        if isolation not in ISOLATIONS:
+            raise ValueError(f"isolation: expected one of {ISOLATIONS}, got {isolation!r}")
+        self.isolation = isolation
+        self.ring_sizes = ring_sizes
         self.robot = robot
         self.zenoh_config_path = zenoh_config_path
         self.listen = list(listen)
@@ -126,6 +142,7 @@ class RobotLink:
         self.publisher: TelemetryPublisher | None = None
         self.commands: Any | None = None
         self.viewer: subprocess.Popen[bytes] | None = None
+        self.link_process: LinkProcess | None = None
         self._tmp: tempfile.TemporaryDirectory[str] | None = None
         self._viewer_out: Path | None = None
         self._viewer_err: Path | None = None
@@ -149,41 +166,69 @@ class RobotLink:
         if self._started:
             raise RobotLinkError("RobotLink: already started")
         self._started = True
-        conf = load_config(self.zenoh_config_path, listen=self.listen or None)
-        try:
-            self.session = zenoh.open(conf)
-        except zenoh.ZError as exc:
-            raise RobotLinkError(f"zenoh session: cannot open with listen {self.listen}: "
-                                 f"{exc} (is the port taken?)") from exc
         try:
             cfg = self.publisher_config or PublisherConfig()
             if cfg.dims is None:
                 desc = self._desc()
                 n = int(desc.n_joints)
                 cfg = dataclasses.replace(cfg, dims=(7 + n, 6 + n, n))
-            self.publisher = TelemetryPublisher(self.session, self.robot, cfg)
-            self.publisher.start()
-            if self.command_handler is not None:
-                from tools.operator.server import CommandServer
-
-                self.commands = CommandServer(self.session, self.robot, self.command_handler)
-                self.commands.start()
+            if self.isolation == "process":
+                self.link_process = LinkProcess(
+                    self.robot, self.zenoh_config_path, self.listen, cfg,
+                    self.command_handler, ring_sizes=self.ring_sizes,
+                    log_dir=self._log_dir(), python=self.python)
+                try:
+                    self.link_process.start()
+                except LinkProcessError as exc:
+                    raise RobotLinkError(str(exc)) from exc
+            else:
+                self._start_in_thread(cfg)
             if self.rrd_path is not None:
                 self._start_viewer()
         except BaseException:
             self.stop()
             raise
 
+    def _start_in_thread(self, cfg: PublisherConfig) -> None:
+        conf = load_config(self.zenoh_config_path, listen=self.listen or None)
+        try:
+            self.session = zenoh.open(conf)
+        except zenoh.ZError as exc:
+            raise RobotLinkError(f"zenoh session: cannot open with listen {self.listen}: "
+                                 f"{exc} (is the port taken?)") from exc
+        self.publisher = TelemetryPublisher(self.session, self.robot, cfg)
+        self.publisher.start()
+        if self.command_handler is not None:
+            from tools.operator.server import CommandServer
+
+            self.commands = CommandServer(self.session, self.robot, self.command_handler)
+            self.commands.start()
+
+    def _log_dir(self) -> Path:
+        if self.viewer_log_dir is not None:
+            d = Path(self.viewer_log_dir)
+            d.mkdir(parents=True, exist_ok=True)
+            return d
+        if self._tmp is None:
+            self._tmp = tempfile.TemporaryDirectory(prefix="prong-link-")
+        return Path(self._tmp.name)
+
     def stop(self) -> dict[str, Any]:
         """Stop everything (idempotent; never raises); returns :meth:`stats`.
 
-        Order: command server, publisher (drains and sends the final ``meta``), the viewer
-        (waits until it has written the recording and exited; SIGTERM, then SIGKILL of its
-        process group after ``viewer_stop_timeout_s``), the session.
+        Order: command server, publisher (drains and sends the final ``meta``; in the
+        telemetry process with ``isolation="process"``), the viewer (waits until it has
+        written the recording and exited; SIGTERM, then SIGKILL of its process group after
+        ``viewer_stop_timeout_s``), then the session (the telemetry process ends).
         """
         if self._stopped or not self._started:
             return self.stats()
         self._stopped = True
+        if self.link_process is not None:
+            try:
+                self.link_process.stop_publishing()
+            except Exception:
+                log.exception("telemetry process stop")
         if self.commands is not None:
             try:
                 self.commands.stop()
@@ -196,7 +241,12 @@ class RobotLink:
             except Exception:
                 log.exception("telemetry publisher stop")
         if self.viewer is not None:
-            self._stop_viewer()
+            self._stop_viewer()  # it ends on the final meta (or its idle timeout)
+        if self.link_process is not None:
+            try:
+                self.link_process.close()
+            except Exception:
+                log.exception("telemetry process close")
         if self.session is not None:
             try:
                 self.session.close()
@@ -225,11 +275,41 @@ class RobotLink:
                 not mutate it afterwards (:func:`snapshot_from_loop` builds a fresh one).
             copy: Copy the arrays first (≈ 10 µs) when the caller reuses its buffers.
         """
+        if self._stopped:
+            self._not_running += 1
+            return
+        lp = self.link_process
+        if lp is not None:
+            lp.publish(snapshot)  # copied into the ring: ``copy`` is moot
+            return
         pub = self.publisher
-        if pub is None or self._stopped:
+        if pub is None:
             self._not_running += 1
             return
         pub.enqueue(snapshot, copy=copy)
+
+    def wait_matching(self, timeout_s: float) -> bool:
+        """Wait until a subscriber matches the ``state`` topic (or the timeout [s])."""
+        deadline = time.monotonic() + timeout_s
+        probe = None
+        try:
+            while True:
+                if self.link_process is not None:
+                    if self.link_process.matching():
+                        return True
+                elif self.session is not None:
+                    if probe is None:
+                        probe = self.session.declare_publisher(topic_key(self.robot, "state"))
+                    if subscriber_matches(probe):
+                        return True
+                else:
+                    raise RobotLinkError("RobotLink: not started")
+                if time.monotonic() > deadline:
+                    return False
+                time.sleep(0.02)
+        finally:
+            if probe is not None:
+                probe.undeclare()
 
     # ------------------------------------------------------------------ report
 
@@ -238,6 +318,12 @@ class RobotLink:
         out: dict[str, Any] = {"robot": self.robot, "started": self._started,
                                "stopped": self._stopped,
                                "published_while_not_running": self._not_running}
+        out["isolation"] = self.isolation
+        if self.link_process is not None:
+            pub = self.link_process.stats()
+            if "commands" in pub:
+                out["commands"] = pub.pop("commands")
+            out["publisher"] = pub
         if self.publisher is not None:
             out["publisher"] = dict(self.publisher.stats().__dict__)
             out["publisher"]["scheduling"] = self.publisher.scheduling
@@ -294,14 +380,9 @@ class RobotLink:
         return cmd
 
     def _start_viewer(self) -> None:
-        assert self.rrd_path is not None and self.session is not None
+        assert self.rrd_path is not None
         self.rrd_path.parent.mkdir(parents=True, exist_ok=True)
-        if self.viewer_log_dir is None:
-            self._tmp = tempfile.TemporaryDirectory(prefix="prong-viewer-")
-            log_dir = Path(self._tmp.name)
-        else:
-            log_dir = Path(self.viewer_log_dir)
-            log_dir.mkdir(parents=True, exist_ok=True)
+        log_dir = self._log_dir()
         self._viewer_out, self._viewer_err = log_dir / "viewer.out", log_dir / "viewer.err"
         cmd = self.viewer_command()
         if self.viewer_nice:
@@ -317,21 +398,17 @@ class RobotLink:
             self.viewer = subprocess.Popen(cmd, cwd=REPO, env=env, stdin=subprocess.DEVNULL,
                                            stdout=out, stderr=err, start_new_session=True)
         log.info("viewer pid %d -> %s", self.viewer.pid, self.rrd_path)
-        probe = self.session.declare_publisher(topic_key(self.robot, "state"))
-        try:
-            deadline = time.monotonic() + self.viewer_start_timeout_s
-            while not subscriber_matches(probe):
-                if self.viewer.poll() is not None:
-                    raise RobotLinkError(
-                        f"viewer exited with code {self.viewer.returncode} before it "
-                        f"subscribed: {self._viewer_stderr_tail()}")
-                if time.monotonic() > deadline:
-                    raise RobotLinkError(
-                        f"viewer did not subscribe within {self.viewer_start_timeout_s:.0f} s "
-                        f"({' '.join(cmd)}): {self._viewer_stderr_tail()}")
-                time.sleep(0.02)
-        finally:
-            probe.undeclare()
+        deadline = time.monotonic() + self.viewer_start_timeout_s
+        while not self.wait_matching(0.0):
+            if self.viewer.poll() is not None:
+                raise RobotLinkError(
+                    f"viewer exited with code {self.viewer.returncode} before it "
+                    f"subscribed: {self._viewer_stderr_tail()}")
+            if time.monotonic() > deadline:
+                raise RobotLinkError(
+                    f"viewer did not subscribe within {self.viewer_start_timeout_s:.0f} s "
+                    f"({' '.join(cmd)}): {self._viewer_stderr_tail()}")
+            time.sleep(0.02)
 
     def _viewer_stderr_tail(self, n: int = 2000) -> str:
         """The last ``n`` characters of the viewer's stderr."""

@@ -1,0 +1,208 @@
+"""The loop-to-telemetry-process hand-over: the shared-memory ring and the snapshot packing."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from tools.telemetry.packing import (
+    MAX_EVENT_TEXT,
+    Rings,
+    RingSizes,
+    SnapshotReader,
+    SnapshotWriter,
+)
+from tools.telemetry.schema import Rfp, SafetyEvent
+from tools.telemetry.shm_ring import RingError, ShmRing
+from tools.telemetry.snapshot import SyntheticTelemetry
+
+
+def _attach_copy(ring: ShmRing) -> ShmRing:
+    """The consumer's view of ``ring`` (its own descriptor, as a child would have)."""
+    return ShmRing.attach(os.dup(ring.fd))
+
+
+def test_ring_delivers_in_order_and_counts_overwritten_items():
+    with ShmRing.create(8, 64) as ring:
+        reader = _attach_copy(ring)
+        for k in range(5):
+            assert ring.write(f"item {k}".encode(), tag=k) == k
+        got = list(reader.read())
+        assert [(n, tag, d) for n, tag, d in got] == [(k, k, f"item {k}".encode())
+                                                      for k in range(5)]
+        for k in range(5, 25):  # 20 more into 8 slots: the oldest 12 are overwritten
+            ring.write(b"x%d" % k)
+        got = list(reader.read())
+        assert [n for n, _, _ in got] == list(range(17, 25))
+        assert reader.stats.lost == 12 and reader.stats.read == 13
+        assert list(reader.read()) == []
+        reader.close()
+
+
+def test_ring_refuses_an_item_larger_than_a_slot_and_writes_nothing():
+    with ShmRing.create(4, 16) as ring:
+        with pytest.raises(RingError, match="does not fit"):
+            ring.write(b"y" * 17)
+        assert ring.head == 0
+
+
+def test_ring_never_delivers_a_corrupted_slot():
+    with ShmRing.create(4, 32) as ring:
+        reader = _attach_copy(ring)
+        ring.write(b"a" * 32)
+        ring.write(b"b" * 32)
+        ring._payload[0, 5] ^= 0xFF  # a torn copy looks like this: CRC mismatch
+        got = list(reader.read())
+        assert [d for _, _, d in got] == [b"b" * 32] and reader.stats.lost == 1
+        reader.close()
+
+
+def test_attach_refuses_a_file_that_is_not_a_ring(tmp_path):
+    p = tmp_path / "junk"
+    p.write_bytes(b"\0" * 4096)
+    fd = os.open(p, os.O_RDWR)
+    with pytest.raises(RingError, match="not a prong ring"):
+        ShmRing.attach(fd)
+    os.close(fd)
+
+
+def test_ring_is_shared_with_a_child_process_by_descriptor():
+    with ShmRing.create(16, 64) as ring:
+        for k in range(3):
+            ring.write(b"from parent %d" % k)
+        code = textwrap.dedent(f"""
+            from tools.telemetry.shm_ring import ShmRing
+            r = ShmRing.attach({ring.fd})
+            r._next = 0
+            print([d.decode() for _, _, d in r.read()])
+            r.write(b"from child")
+        """)
+        out = subprocess.run([sys.executable, "-c", code], pass_fds=(ring.fd,),
+                             capture_output=True, text=True, timeout=60,
+                             cwd=os.path.dirname(os.path.dirname(os.path.dirname(__file__))))
+        assert out.returncode == 0, out.stderr
+        assert "['from parent 0', 'from parent 1', 'from parent 2']" in out.stdout
+        assert ring.head == 4
+
+
+@pytest.fixture
+def rings():
+    r = Rings.create(RingSizes(state_slots=64, event_slots=16, rfp_slots=2,
+                               rfp_bytes=1 << 16, layout_slots=4))
+    consumer = Rings.attach(tuple(os.dup(fd) for fd in r.fds))
+    yield r, consumer
+    consumer.close()
+    r.close()
+
+
+def _assert_same(a, b):
+    for f in ("time_s", "tick", "phase", "deadline_misses", "contact_state", "can_counters",
+              "stage_times_s", "bus_load", "suf_thresholds_N"):
+        assert getattr(a, f) == getattr(b, f), f
+    for f in ("q", "v", "tau_cmd_Nm", "tau_meas_Nm", "temperature_C", "suf_direction"):
+        assert np.array_equal(getattr(a, f), getattr(b, f)), f
+    assert a.suf_N == b.suf_N and a.suf_age_s == b.suf_age_s
+    assert a.contact_forces_N.keys() == b.contact_forces_N.keys()
+    for k in a.contact_forces_N:
+        assert np.array_equal(a.contact_forces_N[k], b.contact_forces_N[k]), k
+    assert a.task_errors.keys() == b.task_errors.keys()
+    for k in a.task_errors:
+        assert np.array_equal(a.task_errors[k], b.task_errors[k]), k
+
+
+def test_every_field_survives_the_hand_over(rings, anymal):
+    producer, consumer = rings
+    gen = SyntheticTelemetry(anymal)
+    w, r = SnapshotWriter(producer), SnapshotReader(consumer)
+    ticks = list(range(0, 40)) + list(range(395, 405))  # crosses an RFP revision
+    for k in ticks:
+        w.write(gen.snapshot(k))
+    got = r.snapshots()
+    assert [n for n, _ in got] == list(range(len(ticks)))
+    sent = {}  # revision -> the mesh of the first snapshot that carried it (sent once)
+    for k in ticks:
+        sent.setdefault(gen.snapshot(k).rfp.revision, gen.snapshot(k).rfp)
+    assert sorted(sent) == [0, 1]
+    for (_, s), k in zip(got, ticks, strict=True):
+        ref = gen.snapshot(k)
+        _assert_same(ref, s)
+        assert s.rfp is not None and s.rfp.revision == ref.rfp.revision
+        assert np.array_equal(s.rfp.vertices_N, sent[ref.rfp.revision].vertices_N)
+        assert np.array_equal(s.rfp.faces, sent[ref.rfp.revision].faces)
+    assert w.written == len(ticks) and w.invalid == 0 and r.lost == 0 and r.malformed == 0
+
+
+def test_events_survive_when_state_items_are_lost(rings, anymal):
+    producer, consumer = rings
+    gen = SyntheticTelemetry(anymal)
+    w, r = SnapshotWriter(producer), SnapshotReader(consumer)
+    long_text = "z" * (MAX_EVENT_TEXT + 50)
+    n = 200  # more than the 64 state slots, fewer event batches than the 16 event slots
+    for k in range(n):
+        s = gen.snapshot(k)
+        if k % 20 == 0:
+            s.events = [SafetyEvent("warning", f"tick {k}", "test"),
+                        SafetyEvent("info", long_text, "test")]
+        w.write(s)
+    got = r.snapshots()
+    assert len(got) == 64 and r.lost == n - 64
+    batches = r.events()
+    assert [b.tick for b in batches] == list(range(0, n, 20))
+    assert [b.seq for b in batches] == list(range(len(batches)))
+    assert batches[3].events[0] == SafetyEvent("warning", "tick 60", "test")
+    assert batches[3].index == 60  # the state item of that tick
+    assert batches[0].events[1].text.endswith("[cut]")
+    assert len(batches[0].events[1].text) < MAX_EVENT_TEXT + 10
+
+
+def test_a_new_layout_mid_stream_is_followed(rings, anymal):
+    producer, consumer = rings
+    gen = SyntheticTelemetry(anymal)
+    w, r = SnapshotWriter(producer), SnapshotReader(consumer)
+    a = gen.snapshot(10)
+    b = gen.snapshot(11)
+    b.task_errors = {**b.task_errors, "new_task": np.arange(4.0)}
+    b.can_counters = {**b.can_counters, "bus_off": 7}
+    b.phase = "LEAN_FREE_LEFT_LEGS"
+    w.write(a)
+    w.write(b)
+    w.write(a)
+    got = [s for _, s in r.snapshots()]
+    _assert_same(a, got[0])
+    _assert_same(b, got[1])
+    _assert_same(a, got[2])
+    assert consumer.layout.stats.read == 3
+
+
+def test_a_snapshot_that_cannot_be_packed_is_counted_not_raised(rings, anymal):
+    producer, consumer = rings
+    gen = SyntheticTelemetry(anymal)
+    w, r = SnapshotWriter(producer), SnapshotReader(consumer)
+    bad = gen.snapshot(1)
+    bad.q = np.zeros((3, 3))
+    w.write(bad)
+    worse = gen.snapshot(2)
+    worse.contact_forces_N = {"LF_FOOT": np.zeros(2)}  # wrong length for its layout slot
+    w.write(gen.snapshot(3))
+    w.write(worse)
+    assert w.invalid == 2 and w.last_invalid.startswith("ValueError")
+    assert [s.tick for _, s in r.snapshots()] == [3]
+
+
+def test_an_rfp_is_sent_once_per_revision(rings, anymal):
+    producer, consumer = rings
+    gen = SyntheticTelemetry(anymal)
+    w, r = SnapshotWriter(producer), SnapshotReader(consumer)
+    mesh = Rfp(np.eye(3), np.array([[0, 1, 2]], dtype=np.int32), 5)
+    for k in range(10):
+        s = gen.snapshot(k)
+        s.rfp = mesh if k < 5 else Rfp(mesh.vertices_N * 2, mesh.faces, 6)
+        w.write(s)
+    assert producer.rfp.head == 2
+    got = r.snapshots()
+    assert [s.rfp.revision for _, s in got] == [5] * 5 + [6] * 5

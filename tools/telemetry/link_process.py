@@ -1,0 +1,638 @@
+"""The telemetry process: Zenoh session, publisher and command queryable outside the robot process.
+
+Why a process: every Python thread in the robot process shares the control loop's interpreter
+lock. A publisher thread that encodes ~70 µs per snapshot, or a queryable polled at 200 Hz,
+takes the lock each time the loop releases it (every CAN send and receive, every sleep), and
+the loop waits. Measured in session 3 (docs/telemetry.md): a viewer or a stalled subscriber
+cost the loop 0.1–0.8 % of its ticks. Here the robot process keeps only:
+
+- the loop thread's :class:`~tools.telemetry.packing.SnapshotWriter`: a copy of each snapshot
+  into a shared-memory ring slot (no lock, no system call);
+- one thread blocked in ``recv`` on a socketpair, which wakes only for an operator command or
+  a reply to the link's own requests.
+
+The child (``python -m tools.telemetry.link_process``, started by :class:`LinkProcess`) opens
+the robot's Zenoh session (the same JSON5 file and listen endpoints, so TLS, usrpwd and ACL
+apply unchanged), reads the rings into a :class:`~tools.telemetry.publisher.TelemetryPublisher`
+and serves ``prong/<robot>/cmd/*`` with the :class:`~tools.operator.server.CommandServer`
+(parsing, rate limits, refusals). Each command is forwarded over the socketpair to the robot
+process, whose handler (phase logic, supervisor) decides, and the answer goes back as the reply.
+
+Control messages are msgpack maps on an ``AF_UNIX`` ``SOCK_SEQPACKET`` socketpair, one map
+per datagram, with ``op``:
+
+- child → robot: ``ready`` (pid), ``error`` (message; the child then exits),
+  ``command`` (id, command, args, operator), ``reply`` (id, value), ``stopped`` (stats).
+- robot → child: ``match`` / ``stats`` (id; answered by ``reply``), ``command_reply``
+  (id, accepted, reason), ``stop``.
+
+The child ends when told to, on SIGTERM, or when the robot process's end of the socketpair
+closes (the robot process died): it drains the rings, publishes the final ``meta`` and closes
+its session.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import Future
+from dataclasses import asdict
+from pathlib import Path
+from queue import Queue
+from typing import Any
+
+import msgpack
+
+from tools.telemetry.packing import Rings, RingSizes, SnapshotReader, SnapshotWriter
+from tools.telemetry.publisher import PublisherConfig
+from tools.telemetry.schema import TelemetrySnapshot, TopicPolicy
+
+log = logging.getLogger(__name__)
+
+REPO = Path(__file__).resolve().parents[2]
+MAX_DATAGRAM = 1 << 20
+CommandHandler = Callable[[str, dict[str, Any], str], tuple[bool, str]]
+
+
+class LinkProcessError(RuntimeError):
+    """The telemetry process could not start or does not answer (the message says which)."""
+
+
+class Channel:
+    """One end of the control socketpair: msgpack maps, one per datagram; sends are locked."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        self.sock = sock
+        self._lock = threading.Lock()
+
+    def send(self, obj: Mapping[str, Any]) -> bool:
+        """Send one message; False when the other end is gone."""
+        data = msgpack.packb(dict(obj), use_bin_type=True)
+        try:
+            with self._lock:
+                self.sock.send(data)
+        except OSError:
+            return False
+        return True
+
+    def recv(self, timeout_s: float | None = None) -> dict[str, Any] | None:
+        """Receive one message; ``None`` on end of file (the other end closed).
+
+        Raises:
+            TimeoutError: nothing arrived within ``timeout_s`` [s].
+        """
+        try:
+            self.sock.settimeout(timeout_s)
+            data = self.sock.recv(MAX_DATAGRAM)
+        except TimeoutError:
+            raise
+        except OSError:
+            return None
+        if not data:
+            return None
+        obj = msgpack.unpackb(data, raw=False)
+        if not isinstance(obj, dict) or "op" not in obj:
+            raise ValueError(f"control message without op: {obj!r}"[:200])
+        return obj
+
+    def close(self) -> None:
+        """Shut down (the peer sees end of file, a blocked ``recv`` returns) and close."""
+        try:
+            self.sock.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
+        self.sock.close()
+
+
+def publisher_config_to_json(cfg: PublisherConfig) -> dict[str, Any]:
+    """The parts of a :class:`PublisherConfig` the child uses.
+
+    The thread priority is not: the child has its own interpreter lock and runs under
+    normal scheduling.
+    """
+    return {"queue_length": cfg.queue_length, "event_queue_length": cfg.event_queue_length,
+            "topics": {k: asdict(p) for k, p in cfg.topics.items()},
+            "meta_period_s": cfg.meta_period_s, "dims": list(cfg.dims) if cfg.dims else None,
+            "poll_period_s": cfg.poll_period_s}
+
+
+def publisher_config_from_json(d: Mapping[str, Any]) -> PublisherConfig:
+    """Inverse of :func:`publisher_config_to_json`."""
+    return PublisherConfig(
+        queue_length=int(d["queue_length"]), event_queue_length=int(d["event_queue_length"]),
+        topics={str(k): TopicPolicy(**p) for k, p in d["topics"].items()},
+        meta_period_s=float(d["meta_period_s"]),
+        dims=tuple(d["dims"]) if d.get("dims") else None,
+        poll_period_s=float(d["poll_period_s"]))
+
+
+# ---------------------------------------------------------------------- robot process side
+
+
+class LinkProcess:
+    """The robot process's handle on the telemetry process.
+
+    Args:
+        robot: Robot name (key expressions).
+        zenoh_config_path: Zenoh JSON5 of the robot (``None``: ``deploy/zenoh/sim.json5``).
+        listen: Listen endpoints (replace the file's when non-empty).
+        publisher_config: Topics, queue, meta period, the snapshot check's dims.
+        command_handler: Decides operator commands (runs on this object's command thread;
+            must be thread-safe); ``None``: no queryable.
+        ring_sizes: Slots of the shared-memory rings.
+        log_dir: Where the child's stderr goes.
+        python: Interpreter of the child (default: this one).
+        start_timeout_s: Longest wait for the child's session [s].
+        request_timeout_s: Longest wait for an answer to :meth:`matching` / :meth:`stats` [s].
+        command_rate_per_s, command_burst: The queryable's rate limit per operator.
+
+    :meth:`publish` is the control loop's only call. :meth:`start` raises
+    :class:`LinkProcessError` (or the child's configuration error, as text) when the child
+    does not come up.
+    """
+
+    def __init__(self, robot: str, zenoh_config_path: Path | None, listen: Sequence[str],
+                 publisher_config: PublisherConfig, command_handler: CommandHandler | None,
+                 *, ring_sizes: RingSizes | None = None, log_dir: Path,
+                 python: str | None = None, start_timeout_s: float = 30.0,
+                 request_timeout_s: float = 5.0, command_rate_per_s: float = 2.0,
+                 command_burst: int = 3) -> None:
+        self.robot = robot
+        self.zenoh_config_path = zenoh_config_path
+        self.listen = list(listen)
+        self.publisher_config = publisher_config
+        self.command_handler = command_handler
+        self.ring_sizes = ring_sizes or RingSizes()
+        self.log_dir = Path(log_dir)
+        self.python = python or sys.executable
+        self.start_timeout_s = start_timeout_s
+        self.request_timeout_s = request_timeout_s
+        self.command_rate_per_s = command_rate_per_s
+        self.command_burst = command_burst
+        self.proc: subprocess.Popen[bytes] | None = None
+        self.rings: Rings | None = None
+        self.writer: SnapshotWriter | None = None
+        self._chan: Channel | None = None
+        self._reader: threading.Thread | None = None
+        self._commands: Queue[dict[str, Any] | None] = Queue()
+        self._cmd_thread: threading.Thread | None = None
+        self._pending: dict[int, Future[Any]] = {}
+        self._pending_lock = threading.Lock()
+        self._next_id = 0
+        self._ready: Future[dict[str, Any]] = Future()
+        self._stopped: Future[dict[str, Any]] = Future()
+        self.final_stats: dict[str, Any] | None = None
+        self.commands_handled = 0
+        self.exit_code: int | None = None
+        self._stop_sent = False
+        self._stderr_path = self.log_dir / "telemetry-link.err"
+
+    # ------------------------------------------------------------------ lifetime
+
+    def command_line(self, ctl_fd: int) -> list[str]:
+        """Command line of the child."""
+        assert self.rings is not None
+        spec = {"robot": self.robot,
+                "zenoh_config": (str(self.zenoh_config_path)
+                                 if self.zenoh_config_path is not None else None),
+                "listen": self.listen, "commands": self.command_handler is not None,
+                "command_rate_per_s": self.command_rate_per_s,
+                "command_burst": self.command_burst,
+                "publisher": publisher_config_to_json(self.publisher_config)}
+        return [self.python, "-m", "tools.telemetry.link_process", "--ctl-fd", str(ctl_fd),
+                "--ring-fds", ",".join(map(str, self.rings.fds)), "--spec", json.dumps(spec)]
+
+    def start(self) -> None:
+        """Make the rings, start the child and wait until its session is open.
+
+        Raises:
+            LinkProcessError: the child exited, reported an error, or did not come up within
+                ``start_timeout_s`` (it is stopped; everything made is released).
+        """
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.rings = Rings.create(self.ring_sizes)
+        self.writer = SnapshotWriter(self.rings)
+        ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        try:
+            theirs.set_inheritable(True)
+            env = dict(os.environ)
+            env["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO), env.get("PYTHONPATH"))
+                                                if p)
+            with open(self._stderr_path, "wb") as err:
+                self.proc = subprocess.Popen(
+                    self.command_line(theirs.fileno()), cwd=REPO, env=env,
+                    stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err,
+                    pass_fds=(theirs.fileno(), *self.rings.fds), start_new_session=True)
+        except BaseException:
+            ours.close()
+            self._release()
+            raise
+        finally:
+            theirs.close()
+        self._chan = Channel(ours)
+        self._reader = threading.Thread(target=self._read, name=f"link-ctl-{self.robot}",
+                                        daemon=True)
+        self._reader.start()
+        self._cmd_thread = threading.Thread(target=self._serve_commands,
+                                            name=f"link-cmd-{self.robot}", daemon=True)
+        self._cmd_thread.start()
+        try:
+            msg = self._ready.result(timeout=self.start_timeout_s)
+        except TimeoutError:
+            self.stop()
+            raise LinkProcessError(
+                f"telemetry process did not open its session within "
+                f"{self.start_timeout_s:.0f} s: {self.stderr_tail()}") from None
+        if msg.get("op") != "ready":
+            self.stop()
+            raise LinkProcessError(f"telemetry process: {msg.get('message', msg)}")
+        log.info("telemetry process pid %d", self.proc.pid)
+
+    def stop_publishing(self, timeout_s: float = 10.0) -> dict[str, Any] | None:
+        """Ask the child to stop its queryable, drain the rings and send the final ``meta``.
+
+        Its session stays open (a viewer may still be receiving) until :meth:`close`.
+
+        Returns:
+            The child's final counters (``None`` when it did not report them in time).
+        """
+        if self.proc is None or self._chan is None or self._stop_sent:
+            return self.final_stats
+        self._stop_sent = True
+        if self.proc.poll() is None and self._chan.send({"op": "stop"}):
+            try:
+                self.final_stats = self._stopped.result(timeout=timeout_s) or None
+            except TimeoutError:
+                log.error("telemetry process did not stop within %.0f s", timeout_s)
+        return self.final_stats
+
+    def close(self, timeout_s: float = 10.0) -> None:
+        """Let the child close its session and exit; stop it if it does not (idempotent)."""
+        if self.proc is None:
+            self._release()
+            return
+        self.stop_publishing(timeout_s)
+        proc, self.proc = self.proc, None
+        if self._chan is not None and proc.poll() is None:
+            self._chan.send({"op": "close"})
+        try:
+            proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            log.error("telemetry process did not exit within %.0f s: stopping it", timeout_s)
+            for sig in (signal.SIGTERM, signal.SIGKILL):
+                try:
+                    os.killpg(proc.pid, sig)
+                    proc.wait(timeout=5.0)
+                    break
+                except ProcessLookupError:
+                    break
+                except subprocess.TimeoutExpired:
+                    continue
+        self.exit_code = proc.poll()
+        if self.exit_code not in (0, None):
+            log.error("telemetry process exited with code %s: %s", self.exit_code,
+                      self.stderr_tail())
+        if self._chan is not None:
+            self._chan.close()
+        self._commands.put(None)
+        for t in (self._reader, self._cmd_thread):
+            if t is not None:
+                t.join(2.0)
+        self._release()
+
+    def stop(self, timeout_s: float = 10.0) -> dict[str, Any] | None:
+        """:meth:`stop_publishing` then :meth:`close`; returns the final counters."""
+        self.stop_publishing(timeout_s)
+        self.close(timeout_s)
+        return self.final_stats
+
+    def _release(self) -> None:
+        if self.rings is not None:
+            self.rings.close()
+            self.rings = None
+
+    @property
+    def running(self) -> bool:
+        """Whether the child process is alive."""
+        return self.proc is not None and self.proc.poll() is None
+
+    def stderr_tail(self, n: int = 2000) -> str:
+        """The last ``n`` characters of the child's stderr."""
+        try:
+            return self._stderr_path.read_text(errors="replace")[-n:]
+        except OSError:
+            return "(no log)"
+
+    # ------------------------------------------------------------------ control loop
+
+    def publish(self, snapshot: TelemetrySnapshot) -> None:
+        """Write this tick's snapshot into the ring (the loop thread; never blocks)."""
+        w = self.writer
+        if w is not None and self.rings is not None:
+            w.write(snapshot)
+
+    # ------------------------------------------------------------------ requests
+
+    def request(self, op: str, timeout_s: float | None = None) -> Any:
+        """Ask the child (``match``, ``stats``); returns its ``value``.
+
+        Raises:
+            LinkProcessError: the child is gone or did not answer in time.
+        """
+        if self._chan is None or not self.running:
+            raise LinkProcessError("telemetry process is not running")
+        fut: Future[Any] = Future()
+        with self._pending_lock:
+            self._next_id += 1
+            rid = self._next_id
+            self._pending[rid] = fut
+        try:
+            if not self._chan.send({"op": op, "id": rid}):
+                raise LinkProcessError("telemetry process: control socket closed")
+            try:
+                return fut.result(timeout=timeout_s or self.request_timeout_s)
+            except TimeoutError:
+                raise LinkProcessError(f"telemetry process did not answer {op!r} within "
+                                       f"{timeout_s or self.request_timeout_s:.1f} s") from None
+        finally:
+            with self._pending_lock:
+                self._pending.pop(rid, None)
+
+    def matching(self) -> bool:
+        """Whether a subscriber matches the ``state`` topic (the viewer has subscribed)."""
+        return bool(self.request("match"))
+
+    def stats(self) -> dict[str, Any]:
+        """The child's counters (live, or the final ones once stopped) and the writer's."""
+        out: dict[str, Any] = {}
+        if self.running and not self._stop_sent:
+            try:
+                out.update(self.request("stats", 1.0))
+            except LinkProcessError as exc:
+                out["error"] = str(exc)
+        elif self.final_stats is not None:
+            out.update(self.final_stats)
+        if self.writer is not None:
+            w = self.writer
+            out["writer"] = {"written": w.written, "oversize": w.oversize,
+                             "invalid": w.invalid, "last_invalid": w.last_invalid}
+        out["commands_handled"] = self.commands_handled
+        return out
+
+    # ------------------------------------------------------------------ threads
+
+    def _read(self) -> None:
+        assert self._chan is not None
+        while True:
+            try:
+                msg = self._chan.recv()
+            except (ValueError, msgpack.ExtraData, msgpack.FormatError) as exc:
+                log.error("telemetry process: bad control message: %s", exc)
+                continue
+            except TimeoutError:
+                continue
+            if msg is None:
+                break
+            op = msg.get("op")
+            if op in ("ready", "error"):
+                if not self._ready.done():
+                    self._ready.set_result(msg)
+            elif op == "command":
+                self._commands.put(msg)
+            elif op == "reply":
+                with self._pending_lock:
+                    fut = self._pending.get(int(msg.get("id", -1)))
+                if fut is not None and not fut.done():
+                    fut.set_result(msg.get("value"))
+            elif op == "stopped":
+                if not self._stopped.done():
+                    self._stopped.set_result(msg.get("stats") or {})
+            else:
+                log.warning("telemetry process: unknown control op %r", op)
+        if not self._ready.done():
+            self._ready.set_result({"op": "error", "message":
+                                    f"exited before it was ready: {self.stderr_tail()}"})
+        if not self._stopped.done():
+            self._stopped.set_result({})
+        with self._pending_lock:
+            for fut in self._pending.values():
+                if not fut.done():
+                    fut.set_exception(LinkProcessError("telemetry process ended"))
+
+    def _serve_commands(self) -> None:
+        while True:
+            msg = self._commands.get()
+            if msg is None:
+                return
+            accepted, reason = False, "no command handler"
+            if self.command_handler is not None:
+                try:
+                    accepted, reason = self.command_handler(
+                        str(msg["command"]), dict(msg.get("args") or {}),
+                        str(msg.get("operator", "")))
+                except Exception as exc:  # the reply says why; the robot goes on
+                    log.exception("command handler raised on %s", msg.get("command"))
+                    accepted, reason = False, f"handler error: {exc}"
+            self.commands_handled += 1
+            if self._chan is not None:
+                self._chan.send({"op": "command_reply", "id": msg.get("id"),
+                                 "accepted": bool(accepted), "reason": str(reason)})
+
+
+# ---------------------------------------------------------------------- the child
+
+
+class _Forwarder:
+    """The child's command handler: asks the robot process and waits for its answer."""
+
+    def __init__(self, chan: Channel, timeout_s: float = 5.0) -> None:
+        self.chan = chan
+        self.timeout_s = timeout_s
+        self._pending: dict[int, Future[tuple[bool, str]]] = {}
+        self._lock = threading.Lock()
+        self._next = 0
+
+    def __call__(self, command: str, args: dict[str, Any], operator: str) -> tuple[bool, str]:
+        fut: Future[tuple[bool, str]] = Future()
+        with self._lock:
+            self._next += 1
+            cid = self._next
+            self._pending[cid] = fut
+        try:
+            if not self.chan.send({"op": "command", "id": cid, "command": command,
+                                   "args": args, "operator": operator}):
+                return False, "robot process unreachable"
+            try:
+                return fut.result(timeout=self.timeout_s)
+            except TimeoutError:
+                return False, f"robot process did not answer within {self.timeout_s:.0f} s"
+        finally:
+            with self._lock:
+                self._pending.pop(cid, None)
+
+    def answer(self, msg: Mapping[str, Any]) -> None:
+        with self._lock:
+            fut = self._pending.get(int(msg.get("id", -1)))
+        if fut is not None and not fut.done():
+            fut.set_result((bool(msg.get("accepted")), str(msg.get("reason", ""))))
+
+    def fail_all(self) -> None:
+        with self._lock:
+            for fut in self._pending.values():
+                if not fut.done():
+                    fut.set_result((False, "robot process gone"))
+
+
+def _child_stats(publisher: Any, reader: SnapshotReader, commands: Any) -> dict[str, Any]:
+    s = dict(publisher.stats().__dict__)
+    s["scheduling"] = f"own process (pid {os.getpid()})"
+    s["ring"] = {"state_read": reader.rings.state.stats.read,
+                 "state_lost": reader.rings.state.stats.lost,
+                 "events_lost": reader.rings.events.stats.lost,
+                 "rfp_lost": reader.rings.rfp.stats.lost,
+                 "unknown_layout": reader.unknown_layout, "malformed": reader.malformed}
+    if commands is not None:
+        s["commands"] = {"served": commands.served, "refused": commands.refused}
+    return s
+
+
+def serve(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the child (see the module docstring); returns the exit code."""
+    ap = argparse.ArgumentParser(prog="python -m tools.telemetry.link_process",
+                                 description="prong telemetry process (started by the robot)")
+    ap.add_argument("--ctl-fd", type=int, required=True)
+    ap.add_argument("--ring-fds", required=True)
+    ap.add_argument("--spec", required=True)
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO,
+                        format="%(asctime)s telemetry-link %(levelname)s %(name)s: %(message)s")
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the robot process decides when we stop
+    chan = Channel(socket.socket(fileno=args.ctl_fd))
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        spec = json.loads(args.spec)
+        fds = tuple(int(x) for x in args.ring_fds.split(","))
+        if len(fds) != 4:
+            raise ValueError(f"--ring-fds: expected 4 descriptors, got {len(fds)}")
+        rings = Rings.attach(fds)
+        cfg = publisher_config_from_json(spec["publisher"])
+    except (ValueError, KeyError, TypeError, OSError) as exc:
+        chan.send({"op": "error", "message": f"bad arguments: {exc}"})
+        return 2
+
+    import zenoh
+
+    from tools.operator.server import CommandServer
+    from tools.telemetry.publisher import TelemetryPublisher
+    from tools.telemetry.robot_link import subscriber_matches
+    from tools.telemetry.schema import topic_key
+    from tools.telemetry.zenoh_config import ZenohConfigError, load_config
+
+    try:
+        conf = load_config(spec.get("zenoh_config"), listen=spec.get("listen") or None)
+        session = zenoh.open(conf)
+    except (zenoh.ZError, ZenohConfigError) as exc:
+        chan.send({"op": "error", "message":
+                   f"zenoh session: cannot open with listen {spec.get('listen')}: {exc} "
+                   f"(is the port taken?)"})
+        return 2
+    reader = SnapshotReader(rings)
+    publisher = TelemetryPublisher(session, str(spec["robot"]), cfg)
+
+    def feed() -> None:
+        for b in reader.events():
+            publisher.enqueue_events(b.tick, b.time_s, b.events, index=b.seq)
+        for n, snap in reader.snapshots(limit=cfg.queue_length):
+            publisher.enqueue(snap, copy=False, index=n)
+
+    forwarder = _Forwarder(chan)
+    commands = None
+    probe = None
+    told_to_stop = False
+    try:
+        publisher.start(feed=feed)
+        if spec.get("commands"):
+            commands = CommandServer(session, str(spec["robot"]), forwarder,
+                                     rate_per_s=float(spec.get("command_rate_per_s", 2.0)),
+                                     burst=int(spec.get("command_burst", 3)))
+            commands.start()
+        probe = session.declare_publisher(topic_key(str(spec["robot"]), "state"))
+        chan.send({"op": "ready", "pid": os.getpid()})
+        while not stop.is_set():
+            try:
+                msg = chan.recv(timeout_s=0.5)
+            except TimeoutError:
+                continue
+            except (ValueError, msgpack.ExtraData, msgpack.FormatError) as exc:
+                log.error("bad control message: %s", exc)
+                continue
+            if msg is None:
+                log.warning("robot process closed the control socket: stopping")
+                break
+            op = msg.get("op")
+            if op == "stop":
+                told_to_stop = True
+                break
+            if op == "command_reply":
+                forwarder.answer(msg)
+            elif op == "match":
+                chan.send({"op": "reply", "id": msg.get("id"),
+                           "value": subscriber_matches(probe)})
+            elif op == "stats":
+                chan.send({"op": "reply", "id": msg.get("id"),
+                           "value": _child_stats(publisher, reader, commands)})
+            else:
+                log.warning("unknown control op %r", op)
+    finally:
+        forwarder.fail_all()
+        if commands is not None:
+            commands.stop()
+        if probe is not None:
+            probe.undeclare()
+        ended = publisher.stop(timeout_s=5.0)
+        chan.send({"op": "stopped", "stats": {**_child_stats(publisher, reader, commands),
+                                              "thread_ended": ended}})
+    if told_to_stop:  # keep the session until the robot process has let the viewer finish
+        _wait_close(chan, stop)
+    session.close()
+    rings.close()
+    chan.close()
+    return 0
+
+
+def _wait_close(chan: Channel, stop: threading.Event) -> None:
+    """Serve ``stats`` until ``close``, end of file or SIGTERM."""
+    while not stop.is_set():
+        try:
+            msg = chan.recv(timeout_s=0.5)
+        except TimeoutError:
+            continue
+        except (ValueError, msgpack.ExtraData, msgpack.FormatError):
+            continue
+        if msg is None or msg.get("op") == "close":
+            return
+
+
+def _main() -> None:
+    try:
+        code = serve()
+    except Exception:
+        logging.getLogger(__name__).exception("telemetry process failed")
+        code = 1
+    sys.exit(code)
+
+
+if __name__ == "__main__":
+    _main()
+
+
+__all__ = ["Channel", "LinkProcess", "LinkProcessError", "RingSizes", "serve"]

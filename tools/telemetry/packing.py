@@ -1,0 +1,369 @@
+"""Hand-over of telemetry snapshots from the control loop to the telemetry process.
+
+The loop thread must not serialise (msgpack of a whole snapshot costs more than the 50 µs
+enqueue budget) and must not share its interpreter lock with a publisher thread. So the loop
+writes each snapshot as one flat float64 vector straight into a slot of a shared-memory ring
+(:mod:`tools.telemetry.shm_ring`), and the telemetry process turns it back into a
+:class:`~tools.telemetry.schema.TelemetrySnapshot`:
+
+- **layout**: which names and lengths the vector holds (contacts, tasks, stages, CAN
+  counters, buses, thresholds). It changes rarely; each new layout gets an id and travels as
+  msgpack in the ``layout`` ring. Every state item carries its layout id as the ring tag.
+- **state** item: ``phase`` (1 length byte + up to :data:`PHASE_BYTES` - 1 UTF-8 bytes,
+  padded to :data:`PHASE_BYTES`) then the float64 values in layout order. Integers (tick,
+  counters) are exact below 2**53.
+- **events** item (msgpack ``[index, tick, time_s, [[severity, text, source], ...]]``): only
+  on ticks that raise events; their own ring so that losing state items never loses an event.
+- **rfp** item (msgpack ``[index, revision, vertices bytes, faces bytes]``): only when the
+  revision changes; the consumer attaches the latest polytope to every later snapshot.
+
+``index`` is the state item's ring index of the tick the item belongs to.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Any
+
+import msgpack
+import numpy as np
+
+from tools.telemetry.schema import Rfp, SafetyEvent, SchemaError, TelemetrySnapshot
+from tools.telemetry.shm_ring import RingError, ShmRing
+
+log = logging.getLogger(__name__)
+
+PHASE_BYTES = 48
+"""Bytes reserved for the phase name in a state item."""
+
+N_HEAD = 5  # time_s, tick, deadline_misses, suf_N, suf_age_s
+MAX_EVENT_TEXT = 1000
+"""Longest event text carried [characters] (longer ones are cut, with a marker)."""
+
+
+@dataclass(frozen=True)
+class RingSizes:
+    """Slots and slot sizes [bytes] of the four rings of one robot link.
+
+    The state ring holds ``state_slots`` ticks (1.3 s at 400 Hz for 512): the telemetry
+    process may fall that far behind before a snapshot is lost.
+    """
+
+    state_slots: int = 512
+    state_bytes: int = 16384
+    event_slots: int = 1024
+    event_bytes: int = 8192
+    rfp_slots: int = 4
+    rfp_bytes: int = 1 << 20
+    layout_slots: int = 16
+    layout_bytes: int = 65536
+
+
+@dataclass
+class Rings:
+    """The four rings of a link (see :class:`RingSizes`)."""
+
+    state: ShmRing
+    events: ShmRing
+    rfp: ShmRing
+    layout: ShmRing
+
+    @classmethod
+    def create(cls, sizes: RingSizes | None = None) -> Rings:
+        """Make the four rings (memfds) in the producer's process."""
+        s = sizes or RingSizes()
+        made: list[ShmRing] = []
+        try:
+            for n, b, name in ((s.state_slots, s.state_bytes, "state"),
+                               (s.event_slots, s.event_bytes, "events"),
+                               (s.rfp_slots, s.rfp_bytes, "rfp"),
+                               (s.layout_slots, s.layout_bytes, "layout")):
+                made.append(ShmRing.create(n, b, f"prong-telemetry-{name}"))
+        except BaseException:
+            for r in made:
+                r.close()
+            raise
+        return cls(*made)
+
+    @classmethod
+    def attach(cls, fds: tuple[int, int, int, int]) -> Rings:
+        """Attach to rings made by the producer (descriptors inherited)."""
+        return cls(*(ShmRing.attach(fd) for fd in fds))
+
+    @property
+    def fds(self) -> tuple[int, int, int, int]:
+        """Descriptors to pass to the consumer, in constructor order."""
+        return (self.state.fd, self.events.fd, self.rfp.fd, self.layout.fd)
+
+    def close(self) -> None:
+        """Unmap and close all four."""
+        for r in (self.state, self.events, self.rfp, self.layout):
+            r.close()
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Names and lengths of one state vector (see the module docstring)."""
+
+    id: int
+    nq: int
+    nv: int
+    nj: int
+    contacts: tuple[str, ...]
+    contact_state: tuple[str, ...]
+    task_errors: tuple[tuple[str, int], ...]
+    stages: tuple[str, ...]
+    can: tuple[str, ...]
+    bus: tuple[str, ...]
+    thresholds: tuple[str, ...]
+
+    @property
+    def n_values(self) -> int:
+        """Length of the float64 vector."""
+        return (N_HEAD + self.nq + self.nv + 3 * self.nj + 3 * len(self.contacts)
+                + len(self.contact_state) + sum(n for _, n in self.task_errors)
+                + len(self.stages) + len(self.can) + len(self.bus) + 3 + len(self.thresholds))
+
+    def encode(self) -> bytes:
+        """Msgpack form (for the layout ring)."""
+        return bytes(msgpack.packb([self.id, self.nq, self.nv, self.nj, list(self.contacts),
+                                    list(self.contact_state),
+                                    [list(t) for t in self.task_errors], list(self.stages),
+                                    list(self.can), list(self.bus), list(self.thresholds)]))
+
+    @classmethod
+    def decode(cls, data: bytes) -> Layout:
+        """Parse :meth:`encode`'s output; raises :class:`SchemaError`."""
+        try:
+            (lid, nq, nv, nj, contacts, cstate, tasks, stages, can, bus,
+             thr) = msgpack.unpackb(data)
+            return cls(int(lid), int(nq), int(nv), int(nj), tuple(map(str, contacts)),
+                       tuple(map(str, cstate)), tuple((str(k), int(n)) for k, n in tasks),
+                       tuple(map(str, stages)), tuple(map(str, can)), tuple(map(str, bus)),
+                       tuple(map(str, thr)))
+        except (ValueError, TypeError, msgpack.ExtraData) as exc:
+            raise SchemaError(f"layout: malformed ({exc})") from exc
+
+
+def _signature(s: TelemetrySnapshot) -> tuple[Any, ...]:
+    return (s.q.shape[0], s.v.shape[0], s.tau_cmd_Nm.shape[0], tuple(s.contact_forces_N),
+            tuple(s.contact_state), tuple((k, e.shape[0]) for k, e in s.task_errors.items()),
+            tuple(s.stage_times_s), tuple(s.can_counters), tuple(s.bus_load),
+            tuple(s.suf_thresholds_N))
+
+
+class SnapshotWriter:
+    """The loop thread's side: writes each snapshot into the rings (never blocks).
+
+    Args:
+        rings: The link's rings (this object is their only producer).
+
+    :meth:`write` costs one concatenation into the slot and a CRC of ~2 KiB (measured by
+    ``tools/bench_telemetry.py``); events and a new RFP revision are msgpack-encoded on the
+    ticks that carry them. Counters: ``written``, ``oversize`` (items that did not fit their
+    slot and were dropped), ``invalid`` (snapshots that could not be packed, e.g. a 2-D
+    array; ``last_invalid`` says why).
+    """
+
+    def __init__(self, rings: Rings) -> None:
+        self.rings = rings
+        self._sig: tuple[Any, ...] | None = None
+        self._layout_id = 0
+        self._n_values = 0
+        self._phase_cache: dict[str, np.ndarray] = {}
+        self._rfp: Rfp | None = None
+        self._packer = msgpack.Packer(use_bin_type=True)
+        self.written = 0
+        self.oversize = 0
+        self.invalid = 0
+        self.last_invalid = ""
+
+    def write(self, s: TelemetrySnapshot) -> None:
+        """Hand one snapshot over (call from the loop thread once per tick)."""
+        try:
+            sig = _signature(s)
+            if sig != self._sig:
+                self._new_layout(s, sig)
+            ring = self.rings.state
+            nbytes = PHASE_BYTES + 8 * self._n_values
+            if nbytes > ring.slot_bytes:
+                self.oversize += 1
+                return
+            n, view = ring.begin()
+            view[:PHASE_BYTES] = self._phase(s.phase)
+            np.concatenate(
+                ((s.time_s, s.tick, s.deadline_misses, s.suf_N, s.suf_age_s), s.q, s.v,
+                 s.tau_cmd_Nm, s.tau_meas_Nm, s.temperature_C, *s.contact_forces_N.values(),
+                 tuple(s.contact_state.values()), *s.task_errors.values(),
+                 tuple(s.stage_times_s.values()), tuple(s.can_counters.values()),
+                 tuple(s.bus_load.values()), s.suf_direction,
+                 tuple(s.suf_thresholds_N.values())),
+                out=view[PHASE_BYTES:nbytes].view(np.float64), casting="unsafe")
+            ring.commit(n, nbytes, self._layout_id)
+            self.written += 1
+            if s.events:
+                self._put(self.rings.events, [n, s.tick, s.time_s,
+                                              [[e.severity, _cut(e.text), e.source]
+                                               for e in s.events]])
+            if s.rfp is not None and s.rfp is not self._rfp:
+                prev, self._rfp = self._rfp, s.rfp
+                if prev is None or prev.revision != s.rfp.revision:
+                    self._put(self.rings.rfp, [
+                        n, int(s.rfp.revision),
+                        np.ascontiguousarray(s.rfp.vertices_N, "<f8").tobytes(),
+                        np.ascontiguousarray(s.rfp.faces, "<i4").tobytes()])
+        except (ValueError, TypeError, AttributeError) as exc:
+            self.invalid += 1
+            self.last_invalid = f"{type(exc).__name__}: {exc}"
+            if self.invalid <= 3:
+                log.warning("telemetry snapshot not packed: %s", self.last_invalid)
+
+    def _phase(self, phase: str) -> np.ndarray:
+        b = self._phase_cache.get(phase)
+        if b is None:
+            raw = str(phase).encode()[:PHASE_BYTES - 1]
+            b = np.frombuffer(bytes([len(raw)]) + raw.ljust(PHASE_BYTES - 1, b"\0"), np.uint8)
+            if len(self._phase_cache) < 256:
+                self._phase_cache[phase] = b
+        return b
+
+    def _new_layout(self, s: TelemetrySnapshot, sig: tuple[Any, ...]) -> None:
+        if s.q.ndim != 1 or s.v.ndim != 1 or s.tau_cmd_Nm.ndim != 1:
+            raise ValueError("q, v, tau_cmd_Nm: expected 1-D arrays")
+        self._layout_id += 1
+        lay = Layout(self._layout_id, sig[0], sig[1], sig[2], tuple(map(str, sig[3])),
+                     tuple(map(str, sig[4])), tuple((str(k), int(n)) for k, n in sig[5]),
+                     tuple(map(str, sig[6])), tuple(map(str, sig[7])),
+                     tuple(map(str, sig[8])), tuple(map(str, sig[9])))
+        self.rings.layout.write(lay.encode(), tag=lay.id)
+        self._sig, self._n_values = sig, lay.n_values
+
+    def _put(self, ring: ShmRing, item: list[Any]) -> None:
+        try:
+            ring.write(self._packer.pack(item))
+        except RingError as exc:
+            self.oversize += 1
+            log.warning("telemetry: %s (dropped)", exc)
+        except BaseException:
+            self._packer.reset()
+            raise
+
+
+def _cut(text: str) -> str:
+    return text if len(text) <= MAX_EVENT_TEXT else text[:MAX_EVENT_TEXT] + "…[cut]"
+
+
+@dataclass(frozen=True)
+class EventBatch:
+    """Events of one tick, as read back by the telemetry process.
+
+    ``seq`` is the batch's index in the events ring, ``index`` the tick's state item index.
+    """
+
+    seq: int
+    index: int
+    tick: int
+    time_s: float
+    events: list[SafetyEvent]
+
+
+class SnapshotReader:
+    """The telemetry process's side: reads the rings back into snapshots.
+
+    Counters: ``unknown_layout`` (state items whose layout was lost, counted as lost),
+    ``malformed`` (items that failed to decode). Ring losses are in each ring's ``stats``.
+    """
+
+    def __init__(self, rings: Rings) -> None:
+        self.rings = rings
+        self._layouts: dict[int, Layout] = {}
+        self._rfp: Rfp | None = None
+        self._pending_rfp: list[tuple[int, Rfp]] = []
+        self.unknown_layout = 0
+        self.malformed = 0
+
+    def events(self) -> list[EventBatch]:
+        """Event batches written since the last call (in order)."""
+        out: list[EventBatch] = []
+        for seq, _, data in self.rings.events.read():
+            try:
+                idx, tick, t, evs = msgpack.unpackb(data)
+                out.append(EventBatch(seq, int(idx), int(tick), float(t),
+                                      [SafetyEvent(str(a), str(b), str(c)) for a, b, c in evs]))
+            except (ValueError, TypeError, msgpack.ExtraData):
+                self.malformed += 1
+        return out
+
+    def snapshots(self, limit: int | None = None) -> list[tuple[int, TelemetrySnapshot]]:
+        """``(index, snapshot)`` of the state items written since the last call (in order)."""
+        for _, tag, data in self.rings.layout.read():
+            try:
+                self._layouts[tag] = Layout.decode(data)
+            except SchemaError:
+                self.malformed += 1
+        for _, _, data in self.rings.rfp.read():
+            try:
+                idx, rev, vtx, faces = msgpack.unpackb(data)
+                self._pending_rfp.append((int(idx), Rfp(
+                    np.frombuffer(vtx, "<f8").reshape(-1, 3).astype(np.float64),
+                    np.frombuffer(faces, "<i4").reshape(-1, 3).astype(np.int32), int(rev))))
+            except (ValueError, TypeError, msgpack.ExtraData):
+                self.malformed += 1
+        out: list[tuple[int, TelemetrySnapshot]] = []
+        for n, tag, data in self.rings.state.read(limit):
+            while self._pending_rfp and self._pending_rfp[0][0] <= n:
+                self._rfp = self._pending_rfp.pop(0)[1]
+            lay = self._layouts.get(tag)
+            if lay is None:
+                self.unknown_layout += 1
+                continue
+            try:
+                out.append((n, self._decode(lay, data)))
+            except (ValueError, SchemaError):
+                self.malformed += 1
+        return out
+
+    @property
+    def lost(self) -> int:
+        """State items lost (overwritten, torn, or of an unknown layout)."""
+        return self.rings.state.stats.lost + self.unknown_layout
+
+    def _decode(self, lay: Layout, data: bytes) -> TelemetrySnapshot:
+        k = data[0]
+        if k >= PHASE_BYTES:
+            raise SchemaError("phase: bad length")
+        phase = data[1:1 + k].decode(errors="replace")
+        x = np.frombuffer(data, np.float64, offset=PHASE_BYTES)
+        if x.shape[0] != lay.n_values:
+            raise SchemaError(f"state item: {x.shape[0]} values, layout {lay.id} has "
+                              f"{lay.n_values}")
+        x = x.copy()
+        t, tick, misses, suf, suf_age = x[:N_HEAD].tolist()
+        i = N_HEAD
+
+        def take(m: int) -> np.ndarray:
+            nonlocal i
+            a = x[i:i + m]
+            i += m
+            return a
+
+        q, v = take(lay.nq), take(lay.nv)
+        tau_c, tau_m, temp = take(lay.nj), take(lay.nj), take(lay.nj)
+        forces = {c: take(3) for c in lay.contacts}
+        cstate = {c: bool(b) for c, b in zip(lay.contact_state, take(len(lay.contact_state)),
+                                             strict=True)}
+        tasks = {name: take(m) for name, m in lay.task_errors}
+        stages = dict(zip(lay.stages, take(len(lay.stages)).tolist(), strict=True))
+        can = {name: int(c) for name, c in zip(lay.can, take(len(lay.can)).tolist(),
+                                               strict=True)}
+        bus = dict(zip(lay.bus, take(len(lay.bus)).tolist(), strict=True))
+        direction = take(3)
+        thr = dict(zip(lay.thresholds, take(len(lay.thresholds)).tolist(), strict=True))
+        return TelemetrySnapshot(
+            time_s=t, tick=int(tick), phase=phase, q=q, v=v, tau_cmd_Nm=tau_c,
+            tau_meas_Nm=tau_m, temperature_C=temp, contact_forces_N=forces,
+            contact_state=cstate, task_errors=tasks, stage_times_s=stages,
+            deadline_misses=int(misses), can_counters=can, bus_load=bus,
+            suf_N=suf, suf_age_s=suf_age,
+            suf_direction=direction, suf_thresholds_N=thr, rfp=self._rfp, events=[])

@@ -99,6 +99,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="with --telemetry-isolation thread: SCHED_FIFO priority of the "
                    "publisher thread (default with --realtime-setup: 75, between the loop's "
                    "80 and the sim bank's 70; 0: normal scheduling)")
+    p.add_argument("--loop-cpu", type=int, default=None, metavar="CPU",
+                   help="pin the control loop thread to this CPU and everything else this "
+                   "process starts (sim bank, SUF worker, telemetry process, viewer, other "
+                   "threads) to the other CPUs, so that their kernel work never runs on the "
+                   "loop's CPU (docs/realtime.md)")
     p.add_argument("--in-netns", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("-v", "--verbose", action="store_true")
     args = p.parse_args(argv)
@@ -108,6 +113,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         args.telemetry_priority = 75 if args.realtime_setup else 0
     if not 0 <= args.telemetry_priority <= 99:
         p.error(f"--telemetry-priority must be 0..99, got {args.telemetry_priority}")
+    if args.loop_cpu is not None:
+        allowed = os.sched_getaffinity(0)
+        if args.loop_cpu not in allowed or len(allowed) < 2:
+            p.error(f"--loop-cpu {args.loop_cpu}: needs one of the CPUs this process may use "
+                    f"({sorted(allowed)}) and at least one other for the rest")
     if args.interface is None:
         args.interface = "virtual" if args.sim else "socketcan"
     if args.interface == "virtual" and not args.sim:
@@ -334,6 +344,10 @@ def run(args: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda signum, _f: (stop.set(), summary.__setitem__(
             "exit_reason", f"signal {signal.Signals(signum).name}")))
+    if args.loop_cpu is not None:  # what starts from here on inherits the other CPUs
+        others = os.sched_getaffinity(0) - {args.loop_cpu}
+        os.sched_setaffinity(0, others)
+        summary["affinity"] = {"loop": [args.loop_cpu], "others": sorted(others)}
     workdir = Path(tempfile.mkdtemp(prefix="prong-run-"))
     sim_proc: SimProcess | None = None
     sim_thread: SimThread | None = None
@@ -433,6 +447,8 @@ def run(args: argparse.Namespace) -> int:
             finished = getattr(trial, "finished", None)
             gc.collect()
             gc.freeze()  # long-lived objects out of the collector's way: no 10 ms pauses
+            if args.loop_cpu is not None:
+                os.sched_setaffinity(0, {args.loop_cpu})  # this (the loop's) thread only
             loop.run(args.duration, stop)
             if summary["exit_reason"] == "unknown":
                 summary["exit_reason"] = (

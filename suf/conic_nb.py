@@ -158,6 +158,16 @@ def _chol_small(M: Any, L: Any) -> bool:  # pragma: no cover - compiled
 
 
 @_jit
+def _rotate_columns(A: Any, p: int, q: int, cs: float, sn: float) -> None:  # pragma: no cover
+    """Apply the plane rotation (cs, sn) to columns p and q of A (in place)."""
+    for i in range(A.shape[0]):
+        ap = A[i, p]
+        aq = A[i, q]
+        A[i, p] = cs * ap - sn * aq
+        A[i, q] = sn * ap + cs * aq
+
+
+@_jit
 def _svd_small(W: Any, U: Any, sig: Any) -> None:  # pragma: no cover - compiled
     """One-sided Jacobi SVD: W (d × d, overwritten) = U diag(sig) Vᵀ (V not formed)."""
     d = W.shape[0]
@@ -179,11 +189,7 @@ def _svd_small(W: Any, U: Any, sig: Any) -> None:  # pragma: no cover - compiled
                 tt = (1.0 if zeta >= 0.0 else -1.0) / (abs(zeta) + np.sqrt(1.0 + zeta * zeta))
                 cs = 1.0 / np.sqrt(1.0 + tt * tt)
                 sn = cs * tt
-                for i in range(d):
-                    wp = W[i, p]
-                    wq = W[i, q]
-                    W[i, p] = cs * wp - sn * wq
-                    W[i, q] = sn * wp + cs * wq
+                _rotate_columns(W, p, q, cs, sn)
         if not rotated:
             break
     for j in range(d):
@@ -218,11 +224,7 @@ def _min_eig_small(M: Any) -> float:  # pragma: no cover - compiled
                 tt = (1.0 if theta >= 0.0 else -1.0) / (abs(theta) + np.sqrt(theta * theta + 1.0))
                 cs = 1.0 / np.sqrt(tt * tt + 1.0)
                 sn = tt * cs
-                for k in range(d):
-                    mkp = M[k, p]
-                    mkq = M[k, q]
-                    M[k, p] = cs * mkp - sn * mkq
-                    M[k, q] = sn * mkp + cs * mkq
+                _rotate_columns(M, p, q, cs, sn)
                 for k in range(d):
                     mpk = M[p, k]
                     mqk = M[q, k]

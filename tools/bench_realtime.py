@@ -16,6 +16,15 @@ the probe woke more than ``PROBE_MARK_MS`` late. A controller overrun with such 
 ``MATCH_WINDOW_S`` of it is *explained by the platform* (the whole VM stalled: the host took the
 vCPUs away); the others are the controller's own (``overruns_own``), the figure to compare
 between configurations on a machine whose stalls vary from minute to minute.
+
+``--compare none,detached,viewer,stalled --rounds N`` runs those telemetry cases (each a run
+of this script with ``--probe``) interleaved, ``N`` rounds, so that the machine's changing load
+hits every case alike, and prints each case's own overruns per run and its verdicts against
+``detached`` (the acceptance: a viewer or a stalled subscriber must not change the loop's
+timing) and against ``none`` (what building and handing over the snapshot costs the loop)
+(:func:`compare_counts`): the difference of the mean own-overrun rates against twice
+its standard error, from the spread between runs (on a shared VM the run-to-run spread is far
+wider than Poisson noise) and never below the Poisson error of the pooled counts.
 """
 
 from __future__ import annotations
@@ -59,6 +68,101 @@ def split_overruns(overrun_at_s: list[float], marks_s: list[float],
     return explained, len(overrun_at_s) - explained
 
 
+CASES = {"none": [], "detached": ["--telemetry"], "viewer": ["--viewer"],
+         "stalled": ["--stalled"]}
+"""Telemetry cases of ``--compare`` and the flags of each."""
+
+
+def compare_counts(case: list[tuple[int, int]], base: list[tuple[int, int]]) -> dict[str, Any]:
+    """Compare own-overrun counts of a case with the baseline's.
+
+    Args:
+        case: ``(own overruns, ticks)`` per run of the case (at least one run).
+        base: The same for the baseline.
+
+    Returns:
+        ``rate_percent`` and ``base_percent`` (pooled), ``diff_percent``, ``se_percent`` (the
+        standard error of the difference of the mean per-run rates: between-run sample
+        variance where there are two or more runs, never below the pooled Poisson error) and
+        ``verdict``: ``"equal within noise"`` when |diff| ≤ 2·se, else ``"higher"`` or
+        ``"lower"``.
+    """
+    import math
+    import statistics
+
+    def side(runs: list[tuple[int, int]]) -> tuple[float, float, float]:
+        rates = [own / max(ticks, 1) for own, ticks in runs]
+        own, ticks = sum(r[0] for r in runs), max(sum(r[1] for r in runs), 1)
+        pooled = own / ticks
+        var_between = statistics.variance(rates) / len(rates) if len(rates) > 1 else 0.0
+        var_poisson = max(own, 1) / ticks**2
+        return pooled, statistics.fmean(rates), max(var_between, var_poisson)
+
+    if not case or not base:
+        raise ValueError("compare_counts: need at least one run on each side")
+    pc, mc, vc = side(case)
+    pb, mb, vb = side(base)
+    diff, se = mc - mb, math.sqrt(vc + vb)
+    verdict = ("equal within noise" if abs(diff) <= 2.0 * se
+               else "higher" if diff > 0 else "lower")
+    return {"rate_percent": 100 * pc, "base_percent": 100 * pb, "diff_percent": 100 * diff,
+            "se_percent": 100 * se, "verdict": verdict}
+
+
+def compare(args: argparse.Namespace) -> dict[str, Any]:
+    """Run ``--compare`` cases interleaved for ``--rounds``; per-run figures and verdicts."""
+    cases = [c.strip() for c in args.compare.split(",") if c.strip()]
+    unknown = [c for c in cases if c not in CASES]
+    if unknown or "none" not in cases:
+        raise SystemExit(f"--compare: cases from {', '.join(CASES)}, including none; got "
+                         f"{args.compare!r}")
+    common = ["--duration", str(args.duration), "--rate", str(args.rate), "--suf-rate",
+              str(args.suf_rate), "--trial", args.trial, "--probe", "--json"]
+    if args.fifo:
+        common.append("--fifo")
+    if args.telemetry_isolation is not None:
+        common += ["--telemetry-isolation", args.telemetry_isolation]
+    if args.telemetry_priority is not None:
+        common += ["--telemetry-priority", str(args.telemetry_priority)]
+    if args.loop_cpu is not None:
+        common += ["--loop-cpu", str(args.loop_cpu)]
+    runs: dict[str, list[dict[str, Any]]] = {c: [] for c in cases}
+    for rnd in range(args.rounds):
+        for c in cases:
+            proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), *common,
+                                   *CASES[c]], cwd=REPO, capture_output=True, text=True,
+                                  timeout=args.duration * 6 + 300)
+            lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
+            if proc.returncode != 0 or not lines:
+                raise RuntimeError(f"{c} round {rnd + 1}: exit {proc.returncode}: "
+                                   f"{proc.stderr[-2000:]}")
+            r = json.loads(lines[-1])
+            runs[c].append(r)
+            if not args.json:
+                pr = r.get("platform_probe") or {}
+                print(f"round {rnd + 1} {c:9s} own overruns {r['overruns_own']:5d} of "
+                      f"{r['ticks']} ({r['own_miss_percent']:.2f} %), all "
+                      f"{r['deadline_miss_percent']:.2f} %, probe late "
+                      f"{100 * pr.get('late_over_period_fraction', 0.0):.2f} %", flush=True)
+    pairs = {c: [(int(r["overruns_own"]), int(r["ticks"])) for r in rs]
+             for c, rs in runs.items()}
+    verdicts = {c: compare_counts(pairs[c], pairs["none"]) for c in cases if c != "none"}
+    # The acceptance: a subscriber (viewer, stalled) must not change the loop's timing
+    # against telemetry with nobody subscribed; "none" shows what telemetry itself costs.
+    vs_detached = ({c: compare_counts(pairs[c], pairs["detached"]) for c in cases
+                    if c not in ("none", "detached")} if "detached" in cases else {})
+    return {"cases": cases, "rounds": args.rounds, "duration_s": args.duration,
+            "isolation": args.telemetry_isolation or "process", "loop_cpu": args.loop_cpu,
+            "own_overruns": {c: [p[0] for p in v] for c, v in pairs.items()},
+            "ticks": {c: [p[1] for p in v] for c, v in pairs.items()},
+            "probe_late_percent": {c: [100 * (r.get("platform_probe") or {}).get(
+                "late_over_period_fraction", 0.0) for r in rs] for c, rs in runs.items()},
+            "vs_none": verdicts, "vs_detached": vs_detached,
+            "subscribers_equal_within_noise": (
+                all(v["verdict"] == "equal within noise" for v in vs_detached.values())
+                if vs_detached else None)}
+
+
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     """Command-line arguments."""
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -76,6 +180,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--telemetry-priority", type=int, default=None,
                    help="passed to run_robot: SCHED_FIFO priority of the publisher thread "
                    "(0: normal scheduling; default run_robot's)")
+    p.add_argument("--telemetry-isolation", choices=("process", "thread"), default=None,
+                   help="run_robot's --telemetry-isolation (default: run_robot's, process)")
+    p.add_argument("--loop-cpu", type=int, default=None,
+                   help="passed to run_robot: the loop's CPU, everything else on the others")
     p.add_argument("--telemetry", action="store_true",
                    help="publish telemetry with nobody subscribed (the detached baseline)")
     p.add_argument("--viewer", action="store_true",
@@ -90,8 +198,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--robot-name", default="anymal_b", help=argparse.SUPPRESS)
     p.add_argument("--probe", action="store_true",
                    help="run a do-nothing loop at the same rate beside it (the platform floor)")
+    p.add_argument("--compare", default=None, metavar="CASES",
+                   help=f"run telemetry cases interleaved and compare them with none "
+                   f"(comma-separated from {', '.join(CASES)}; implies --probe)")
+    p.add_argument("--rounds", type=int, default=3, help="with --compare: rounds")
     p.add_argument("--json", action="store_true")
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    if args.rounds < 1:
+        p.error("--rounds must be >= 1")
+    return args
 
 
 def stalled_subscriber(endpoint: str, robot: str) -> int:
@@ -156,6 +271,10 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> dict[str, Any
             cmd += ["--gil-switch-us", str(args.gil_switch_us)]
         if args.telemetry_priority is not None:
             cmd += ["--telemetry-priority", str(args.telemetry_priority)]
+        if args.telemetry_isolation is not None:
+            cmd += ["--telemetry-isolation", args.telemetry_isolation]
+        if args.loop_cpu is not None:
+            cmd += ["--loop-cpu", str(args.loop_cpu)]
         probe = None
         if args.probe:
             probe = subprocess.Popen(
@@ -219,6 +338,9 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> dict[str, Any
         "fifo": args.fifo,
         "telemetry": ("viewer" if args.viewer else "stalled" if args.stalled
                       else "detached" if args.telemetry else "none"),
+        "telemetry_isolation": (s.get("telemetry") or {}).get("isolation"),
+        "telemetry_process_cpu_s": ((s.get("telemetry") or {}).get("publisher") or {}).get(
+            "cpu_s"),
         "stalled_subscriber_frozen": stalled_state,
         "phases": [p["phase"] for p in s.get("phases", [])],
         "ticks": loop.get("ticks"), "overruns": loop.get("overruns"),
@@ -246,6 +368,18 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     if args.stalled_subscriber:
         return stalled_subscriber(args.stalled_subscriber, args.robot_name)
+    if args.compare:
+        res = compare(args)
+        if not args.json:
+            print(f"own overruns ({res['rounds']} rounds of {res['duration_s']:.0f} s, "
+                  f"telemetry isolation {res['isolation']}):")
+            for base in ("none", "detached"):
+                for c, v in res[f"vs_{base}"].items():
+                    print(f"  {c:9s} vs {base:9s} {v['rate_percent']:.2f} % vs "
+                          f"{v['base_percent']:.2f} %: diff {v['diff_percent']:+.2f} ± "
+                          f"{2 * v['se_percent']:.2f} % (2 se) -> {v['verdict']}")
+        print(json.dumps(res))
+        return 0
     out = run(args)
     if not args.json:
         print(f"realtime {args.duration:.0f} s at {args.rate:.0f} Hz: deadline misses "

@@ -90,3 +90,21 @@ def test_probe_marks_late_wakeups_and_stops_early_on_sigterm():
     # mark 0 ms: every wake-up after its deadline is marked, at the monotonic clock
     assert 0 < len(r["late_at_s"]) <= r["wakeups"]
     assert all(t <= time.monotonic() for t in r["late_at_s"])
+
+
+def test_compare_counts_uses_the_spread_between_runs_and_a_poisson_floor():
+    from tools.bench_realtime import compare_counts
+
+    base = [(100, 24000), (110, 24000), (90, 24000)]
+    # the same rates: equal
+    assert compare_counts(base, base)["verdict"] == "equal within noise"
+    # twice as many in every run: higher, far outside the spread
+    v = compare_counts([(200, 24000), (210, 24000), (190, 24000)], base)
+    assert v["verdict"] == "higher" and v["diff_percent"] > 0.3
+    # widely spread runs whose mean is a little higher: the spread makes it noise
+    spread = [(60, 24000), (180, 24000), (120, 24000)]
+    assert compare_counts(spread, base)["verdict"] == "equal within noise"
+    # one run each: the Poisson floor decides (20 vs 10 of 24000 is within 2 se; 60 is not)
+    assert compare_counts([(20, 24000)], [(10, 24000)])["verdict"] == "equal within noise"
+    assert compare_counts([(60, 24000)], [(10, 24000)])["verdict"] == "higher"
+    assert compare_counts([(0, 24000)], [(60, 24000)])["verdict"] == "lower"

@@ -77,6 +77,9 @@ def test_overflow_while_the_telemetry_process_is_frozen_is_counted_exactly(make_
     assert stats["processed"] + stats["queue_dropped"] == n
     assert stats["queue_dropped"] >= n - 64 and stats["ring"]["state_lost"] >= n - 64
     assert stats["events_dropped"] == 0  # event batches have their own ring
+    after = link.stats()  # the final counters and the loop side's stay readable
+    assert after["writer"]["written"] == n and after["processed"] == stats["processed"]
+    link.publish(gen.snapshot(n))  # a no-op once stopped, never an error
     assert stats["published"]["events"] == sum(1 for k in range(n) if gen.snapshot(k).events)
 
 

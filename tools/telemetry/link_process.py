@@ -42,6 +42,7 @@ import socket
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Future
 from dataclasses import asdict
@@ -180,6 +181,7 @@ class LinkProcess:
         self.proc: subprocess.Popen[bytes] | None = None
         self.rings: Rings | None = None
         self.writer: SnapshotWriter | None = None
+        self._spent_writer: SnapshotWriter | None = None
         self._chan: Channel | None = None
         self._reader: threading.Thread | None = None
         self._commands: Queue[dict[str, Any] | None] = Queue()
@@ -315,6 +317,8 @@ class LinkProcess:
         return self.final_stats
 
     def _release(self) -> None:
+        if self.writer is not None:
+            self._spent_writer, self.writer = self.writer, None  # publish() is a no-op now
         if self.rings is not None:
             self.rings.close()
             self.rings = None
@@ -336,7 +340,7 @@ class LinkProcess:
     def publish(self, snapshot: TelemetrySnapshot) -> None:
         """Write this tick's snapshot into the ring (the loop thread; never blocks)."""
         w = self.writer
-        if w is not None and self.rings is not None:
+        if w is not None:
             w.write(snapshot)
 
     # ------------------------------------------------------------------ requests
@@ -380,8 +384,8 @@ class LinkProcess:
                 out["error"] = str(exc)
         elif self.final_stats is not None:
             out.update(self.final_stats)
-        if self.writer is not None:
-            w = self.writer
+        w = self.writer or self._spent_writer
+        if w is not None:
             out["writer"] = {"written": w.written, "oversize": w.oversize,
                              "invalid": w.invalid, "last_invalid": w.last_invalid}
         out["commands_handled"] = self.commands_handled
@@ -494,6 +498,7 @@ class _Forwarder:
 def _child_stats(publisher: Any, reader: SnapshotReader, commands: Any) -> dict[str, Any]:
     s = dict(publisher.stats().__dict__)
     s["scheduling"] = f"own process (pid {os.getpid()})"
+    s["cpu_s"] = time.process_time()  # the telemetry process's CPU time so far [s]
     s["ring"] = {"state_read": reader.rings.state.stats.read,
                  "state_lost": reader.rings.state.stats.lost,
                  "events_lost": reader.rings.events.stats.lost,

@@ -23,6 +23,7 @@ writes each snapshot as one flat float64 vector straight into a slot of a shared
 from __future__ import annotations
 
 import logging
+import struct
 from dataclasses import dataclass
 from typing import Any
 
@@ -51,7 +52,7 @@ class RingSizes:
     """
 
     state_slots: int = 512
-    state_bytes: int = 16384
+    state_bytes: int = 8192
     event_slots: int = 1024
     event_bytes: int = 8192
     rfp_slots: int = 4
@@ -159,9 +160,9 @@ class SnapshotWriter:
     Args:
         rings: The link's rings (this object is their only producer).
 
-    :meth:`write` costs one concatenation into the slot and a CRC of ~2 KiB (measured by
-    ``tools/bench_telemetry.py``); events and a new RFP revision are msgpack-encoded on the
-    ticks that carry them. Counters: ``written``, ``oversize`` (items that did not fit their
+    :meth:`write` costs one ``struct.pack_into`` into the slot and a CRC of the ~1.2 KiB
+    item (≈ 9 µs warm; in the loop: ``tools/bench_telemetry.py``); events and a new RFP
+    revision are msgpack-encoded on the ticks that carry them. Counters: ``written``, ``oversize`` (items that did not fit their
     slot and were dropped), ``invalid`` (snapshots that could not be packed, e.g. a 2-D
     array; ``last_invalid`` says why).
     """
@@ -171,7 +172,8 @@ class SnapshotWriter:
         self._sig: tuple[Any, ...] | None = None
         self._layout_id = 0
         self._n_values = 0
-        self._phase_cache: dict[str, np.ndarray] = {}
+        self._phase_cache: dict[str, bytes] = {}
+        self._values = struct.Struct("<0d")
         self._rfp: Rfp | None = None
         self._packer = msgpack.Packer(use_bin_type=True)
         self.written = 0
@@ -190,16 +192,28 @@ class SnapshotWriter:
             if nbytes > ring.slot_bytes:
                 self.oversize += 1
                 return
-            n, view = ring.begin()
-            view[:PHASE_BYTES] = self._phase(s.phase)
-            np.concatenate(
-                ((s.time_s, s.tick, s.deadline_misses, s.suf_N, s.suf_age_s), s.q, s.v,
-                 s.tau_cmd_Nm, s.tau_meas_Nm, s.temperature_C, *s.contact_forces_N.values(),
-                 tuple(s.contact_state.values()), *s.task_errors.values(),
-                 tuple(s.stage_times_s.values()), tuple(s.can_counters.values()),
-                 tuple(s.bus_load.values()), s.suf_direction,
-                 tuple(s.suf_thresholds_N.values())),
-                out=view[PHASE_BYTES:nbytes].view(np.float64), casting="unsafe")
+            # One flat list and one struct.pack_into: the fewest C calls (a concatenation of
+            # ~25 small arrays and tuples costs twice as much).
+            vals = [s.time_s, s.tick, s.deadline_misses, s.suf_N, s.suf_age_s]
+            vals += s.q.tolist()
+            vals += s.v.tolist()
+            vals += s.tau_cmd_Nm.tolist()
+            vals += s.tau_meas_Nm.tolist()
+            vals += s.temperature_C.tolist()
+            for f in s.contact_forces_N.values():
+                vals += f.tolist()
+            vals += s.contact_state.values()
+            for e in s.task_errors.values():
+                vals += e.tolist()
+            vals += s.stage_times_s.values()
+            vals += s.can_counters.values()
+            vals += s.bus_load.values()
+            vals += s.suf_direction.tolist()
+            vals += s.suf_thresholds_N.values()
+            n, off = ring.begin()
+            buf = ring.buffer
+            buf[off:off + PHASE_BYTES] = self._phase(s.phase)
+            self._values.pack_into(buf, off + PHASE_BYTES, *vals)
             ring.commit(n, nbytes, self._layout_id)
             self.written += 1
             if s.events:
@@ -213,17 +227,17 @@ class SnapshotWriter:
                         n, int(s.rfp.revision),
                         np.ascontiguousarray(s.rfp.vertices_N, "<f8").tobytes(),
                         np.ascontiguousarray(s.rfp.faces, "<i4").tobytes()])
-        except (ValueError, TypeError, AttributeError) as exc:
+        except (ValueError, TypeError, AttributeError, struct.error) as exc:
             self.invalid += 1
             self.last_invalid = f"{type(exc).__name__}: {exc}"
             if self.invalid <= 3:
                 log.warning("telemetry snapshot not packed: %s", self.last_invalid)
 
-    def _phase(self, phase: str) -> np.ndarray:
+    def _phase(self, phase: str) -> bytes:
         b = self._phase_cache.get(phase)
         if b is None:
             raw = str(phase).encode()[:PHASE_BYTES - 1]
-            b = np.frombuffer(bytes([len(raw)]) + raw.ljust(PHASE_BYTES - 1, b"\0"), np.uint8)
+            b = bytes([len(raw)]) + raw.ljust(PHASE_BYTES - 1, b"\0")
             if len(self._phase_cache) < 256:
                 self._phase_cache[phase] = b
         return b
@@ -238,6 +252,7 @@ class SnapshotWriter:
                      tuple(map(str, sig[8])), tuple(map(str, sig[9])))
         self.rings.layout.write(lay.encode(), tag=lay.id)
         self._sig, self._n_values = sig, lay.n_values
+        self._values = struct.Struct(f"<{lay.n_values}d")
 
     def _put(self, ring: ShmRing, item: list[Any]) -> None:
         try:

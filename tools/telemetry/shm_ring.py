@@ -29,9 +29,6 @@ import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 
-import numpy as np
-import numpy.typing as npt
-
 MAGIC = 0x50524E47  # "PRNG"
 VERSION = 1
 HEADER_BYTES = 64
@@ -40,6 +37,9 @@ WRITING = (1 << 64) - 1
 """Slot index value while the producer writes the slot."""
 
 _HDR = struct.Struct("<IIII")
+_U64 = struct.Struct("<Q")
+_POPULATE = getattr(mmap, "MAP_POPULATE", 0)
+_META = struct.Struct("<III")  # nbytes, tag, crc32
 
 
 class RingError(RuntimeError):
@@ -73,7 +73,9 @@ class ShmRing:
         size = os.fstat(fd).st_size
         if size < HEADER_BYTES:
             raise RingError(f"ring fd {fd}: {size} bytes is smaller than the header")
-        self._mm = mmap.mmap(fd, size)
+        # MAP_POPULATE: every page is faulted in now, not on the loop's first write into it
+        # (a page fault per slot in the first pass round the ring, measured as p99 outliers)
+        self._mm = mmap.mmap(fd, size, flags=mmap.MAP_SHARED | _POPULATE)
         magic, version, n_slots, slot_bytes = _HDR.unpack_from(self._mm, 0)
         if magic != MAGIC or version != VERSION:
             self._mm.close()
@@ -86,15 +88,7 @@ class ShmRing:
             self._mm.close()
             raise RingError(f"ring fd {fd}: {size} bytes cannot hold {self.n_slots} slots "
                             f"of {self.slot_bytes} bytes")
-        buf = self._mm
-        self._head = np.ndarray((1,), np.uint64, buf, offset=16)
-        self._index = np.ndarray((self.n_slots,), np.uint64, buf, offset=HEADER_BYTES,
-                                 strides=(self._stride,))
-        self._meta = np.ndarray((self.n_slots, 3), np.uint32, buf, offset=HEADER_BYTES + 8,
-                                strides=(self._stride, 4))
-        self._payload = np.ndarray((self.n_slots, self.slot_bytes), np.uint8, buf,
-                                   offset=HEADER_BYTES + SLOT_HEADER_BYTES,
-                                   strides=(self._stride, 1))
+        self._mv = memoryview(self._mm)  # struct.pack_into / unpack_from on the mapping
         self._next = 0  # consumer: next item index to read
         self.stats = RingStats()
 
@@ -123,7 +117,8 @@ class ShmRing:
         except BaseException:
             os.close(fd)
             raise
-        ring._index[:] = WRITING  # nothing valid yet
+        for k in range(n_slots):  # nothing valid yet
+            _U64.pack_into(ring._mv, ring._slot(k), WRITING)
         return ring
 
     @classmethod
@@ -137,8 +132,11 @@ class ShmRing:
         """Unmap and close the descriptor (idempotent)."""
         if self._mm.closed:
             return
-        del self._head, self._index, self._meta, self._payload
-        self._mm.close()
+        self._mv.release()
+        try:
+            self._mm.close()
+        except BufferError:  # a view is still alive somewhere: the mapping goes with it
+            pass
         try:
             os.close(self.fd)
         except OSError:
@@ -153,28 +151,37 @@ class ShmRing:
     @property
     def head(self) -> int:
         """Items written so far."""
-        return int(self._head[0])
+        return int(_U64.unpack_from(self._mv, 16)[0])
+
+    def _slot(self, k: int) -> int:
+        return HEADER_BYTES + k * self._stride
 
     # ------------------------------------------------------------------ producer
 
-    def begin(self) -> tuple[int, npt.NDArray[np.uint8]]:
-        """Start writing the next item in place: returns its index and its slot's payload.
+    def begin(self) -> tuple[int, int]:
+        """Start writing the next item in place: returns its index and its payload's offset.
 
-        Fill the payload, then call :meth:`commit` with the number of bytes written.
+        Fill up to :attr:`slot_bytes` bytes from the offset in :attr:`buffer`, then call
+        :meth:`commit` with the number of bytes written.
         """
-        n = int(self._head[0])
-        self._index[n % self.n_slots] = WRITING
-        return n, self._payload[n % self.n_slots]
+        n = int(_U64.unpack_from(self._mv, 16)[0])
+        slot = self._slot(n % self.n_slots)
+        _U64.pack_into(self._mv, slot, WRITING)
+        return n, slot + SLOT_HEADER_BYTES
+
+    @property
+    def buffer(self) -> memoryview:
+        """The whole mapping (for ``struct.pack_into`` at :meth:`begin`'s offset)."""
+        return self._mv
 
     def commit(self, n: int, nbytes: int, tag: int = 0) -> None:
         """Publish item ``n`` (from :meth:`begin`) of ``nbytes`` payload bytes."""
-        k = n % self.n_slots
-        meta = self._meta[k]
-        meta[0] = nbytes
-        meta[1] = tag
-        meta[2] = zlib.crc32(self._payload[k, :nbytes].data)
-        self._index[k] = n
-        self._head[0] = n + 1
+        slot = self._slot(n % self.n_slots)
+        data = slot + SLOT_HEADER_BYTES
+        _META.pack_into(self._mv, slot + 8, nbytes, tag,
+                        zlib.crc32(self._mv[data:data + nbytes]))
+        _U64.pack_into(self._mv, slot, n)  # after the payload and its CRC
+        _U64.pack_into(self._mv, 16, n + 1)
 
     def write(self, payload: bytes | bytearray | memoryview, tag: int = 0) -> int:
         """Copy one item into the ring (overwriting the oldest); returns its index.
@@ -186,8 +193,8 @@ class ShmRing:
         if nbytes > self.slot_bytes:
             raise RingError(f"item of {nbytes} bytes does not fit a slot of "
                             f"{self.slot_bytes} bytes")
-        n, view = self.begin()
-        view[:nbytes] = np.frombuffer(payload, np.uint8)
+        n, off = self.begin()
+        self._mv[off:off + nbytes] = payload
         self.commit(n, nbytes, tag)
         return n
 
@@ -199,24 +206,25 @@ class ShmRing:
         Items overwritten before they could be copied are skipped and counted in
         ``stats.lost``. ``limit`` bounds the number of items yielded by this call.
         """
-        head = int(self._head[0])
+        head = self.head
         if head - self._next > self.n_slots:
             self.stats.lost += head - self.n_slots - self._next
             self._next = head - self.n_slots
         count = 0
+        mv = self._mv
         while self._next < head and (limit is None or count < limit):
             n = self._next
             self._next = n + 1
-            k = n % self.n_slots
-            if int(self._index[k]) != n:
+            slot = self._slot(n % self.n_slots)
+            if _U64.unpack_from(mv, slot)[0] != n:
                 self.stats.lost += 1
                 continue
-            nbytes, tag, crc = (int(x) for x in self._meta[k])
+            nbytes, tag, crc = _META.unpack_from(mv, slot + 8)
             if nbytes > self.slot_bytes:
                 self.stats.lost += 1
                 continue
-            data = self._payload[k, :nbytes].tobytes()
-            if int(self._index[k]) != n or zlib.crc32(data) != crc:
+            data = bytes(mv[slot + SLOT_HEADER_BYTES:slot + SLOT_HEADER_BYTES + nbytes])
+            if _U64.unpack_from(mv, slot)[0] != n or zlib.crc32(data) != crc:
                 self.stats.lost += 1  # overwritten while copying
                 continue
             self.stats.read += 1

@@ -161,10 +161,10 @@ class SnapshotWriter:
         rings: The link's rings (this object is their only producer).
 
     :meth:`write` costs one ``struct.pack_into`` into the slot and a CRC of the ~1.2 KiB
-    item (≈ 9 µs warm; in the loop: ``tools/bench_telemetry.py``); events and a new RFP
-    revision are msgpack-encoded on the ticks that carry them. Counters: ``written``, ``oversize`` (items that did not fit their
-    slot and were dropped), ``invalid`` (snapshots that could not be packed, e.g. a 2-D
-    array; ``last_invalid`` says why).
+    item (≈ 8 µs warm; in the loop: ``tools/bench_telemetry.py``); events and a new RFP
+    revision are msgpack-encoded on the ticks that carry them. Counters: ``written``,
+    ``oversize`` (items that did not fit their slot and were dropped), ``invalid``
+    (snapshots that could not be packed, e.g. a 2-D array; ``last_invalid`` says why).
     """
 
     def __init__(self, rings: Rings) -> None:

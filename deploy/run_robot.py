@@ -114,10 +114,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     if not 0 <= args.telemetry_priority <= 99:
         p.error(f"--telemetry-priority must be 0..99, got {args.telemetry_priority}")
     if args.loop_cpu is not None:
+        # an isolated CPU (isolcpus=) is not in the default mask but may still be chosen
         allowed = os.sched_getaffinity(0)
-        if args.loop_cpu not in allowed or len(allowed) < 2:
-            p.error(f"--loop-cpu {args.loop_cpu}: needs one of the CPUs this process may use "
-                    f"({sorted(allowed)}) and at least one other for the rest")
+        if not 0 <= args.loop_cpu < (os.cpu_count() or 1) or not allowed - {args.loop_cpu}:
+            p.error(f"--loop-cpu {args.loop_cpu}: needs a CPU of this machine (0.."
+                    f"{(os.cpu_count() or 1) - 1}) and another one for the rest (this process "
+                    f"may use {sorted(allowed)})")
     if args.interface is None:
         args.interface = "virtual" if args.sim else "socketcan"
     if args.interface == "virtual" and not args.sim:

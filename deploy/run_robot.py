@@ -116,10 +116,17 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     if args.loop_cpu is not None:
         # an isolated CPU (isolcpus=) is not in the default mask but may still be chosen
         allowed = os.sched_getaffinity(0)
-        if not 0 <= args.loop_cpu < (os.cpu_count() or 1) or not allowed - {args.loop_cpu}:
-            p.error(f"--loop-cpu {args.loop_cpu}: needs a CPU of this machine (0.."
-                    f"{(os.cpu_count() or 1) - 1}) and another one for the rest (this process "
-                    f"may use {sorted(allowed)})")
+        usable = bool(allowed - {args.loop_cpu})
+        if usable:  # try it now (a cpuset may forbid it), not after the actuators are on
+            try:
+                os.sched_setaffinity(0, {args.loop_cpu})
+            except (OSError, ValueError):
+                usable = False
+            finally:
+                os.sched_setaffinity(0, allowed)
+        if not usable:
+            p.error(f"--loop-cpu {args.loop_cpu}: needs a CPU this process may be pinned to "
+                    f"and another one for the rest (it may use {sorted(allowed)})")
     if args.interface is None:
         args.interface = "virtual" if args.sim else "socketcan"
     if args.interface == "virtual" and not args.sim:

@@ -167,3 +167,38 @@ def test_commands_are_forwarded_to_the_robot_process_handler(make_link):
     stats = link.stop()
     assert stats is not None and stats["commands"] == {"served": 3, "refused": 2}
     assert link.commands_handled == 3
+
+
+def test_a_frozen_telemetry_process_never_hangs_the_robot_side(make_link):
+    link = make_link(request_timeout_s=0.5)
+    link.start()
+    assert link.proc is not None
+    os.kill(link.proc.pid, signal.SIGSTOP)  # it stops reading its control socket
+    sent = [link._chan.send({"op": "stats", "id": -1}) for _ in range(5000)]
+    assert not all(sent)  # the socket filled up: sends fail instead of blocking
+    with pytest.raises(LinkProcessError, match=r"not reading|did not answer"):
+        link.request("stats")
+    link.stop(timeout_s=2.0)  # stop -> close -> SIGTERM/SIGKILL of its group, bounded
+    assert link.exit_code is not None and link.exit_code < 0
+
+
+def test_the_final_drain_empties_the_ring_past_the_publisher_queue(tmp_path, anymal):
+    link = LinkProcess(ROBOT, None, [tcp_endpoint(free_tcp_port())],
+                       PublisherConfig(dims=_dims(anymal), queue_length=32), None,
+                       log_dir=tmp_path / "drain", ring_sizes=RingSizes(state_slots=512))
+    link.start()
+    try:
+        gen = SyntheticTelemetry(anymal)
+        assert link.proc is not None
+        os.kill(link.proc.pid, signal.SIGSTOP)
+        try:
+            for k in range(400):  # fits the ring, not the publisher's queue of 32
+                link.publish(gen.snapshot(k))
+        finally:
+            os.kill(link.proc.pid, signal.SIGCONT)
+        stats = link.stop()
+    finally:
+        link.stop()
+    assert stats is not None and stats["enqueued"] == 400
+    assert stats["processed"] + stats["queue_dropped"] == 400
+    assert stats["ring"]["state_lost"] == 0

@@ -207,3 +207,74 @@ def test_an_rfp_is_sent_once_per_revision(rings, anymal):
     assert producer.rfp.head == 2
     got = r.snapshots()
     assert [s.rfp.revision for _, s in got] == [5] * 5 + [6] * 5
+
+
+def test_a_slot_whose_index_shows_before_its_payload_is_refused():
+    # On a CPU that reorders stores the consumer may see item n's index with the payload of
+    # item n - n_slots still in the slot: the CRC is seeded with the index, so it fails.
+    with ShmRing.create(4, 16) as ring:
+        reader = _attach_copy(ring)
+        for k in range(4):
+            ring.write(b"old%d" % k)
+        list(reader.read())
+        import struct as _struct
+
+        _struct.pack_into("<Q", ring.buffer, HEADER_BYTES, 4)  # slot 0 claims item 4
+        _struct.pack_into("<Q", ring.buffer, 16, 5)  # head
+        assert list(reader.read()) == [] and reader.stats.lost == 1
+        reader.close()
+
+
+def test_events_are_handed_over_even_when_the_state_item_is_not(rings, anymal):
+    producer, consumer = rings
+    gen = SyntheticTelemetry(anymal)
+    w, r = SnapshotWriter(producer), SnapshotReader(consumer)
+    bad = gen.snapshot(1)
+    bad.q = np.zeros((3, 3))
+    bad.events = [SafetyEvent("critical", "pushed over", "safety")]
+    w.write(bad)
+    huge = gen.snapshot(2)
+    huge.task_errors = {"huge": np.zeros(5000)}  # 40 kB: larger than a state slot
+    huge.events = [SafetyEvent("warning", "still here", "safety")]
+    w.write(huge)
+    w.write(huge)  # the too-large layout is remembered, not re-encoded
+    assert w.invalid == 1 and w.oversize == 2 and w.written == 0
+    assert [b.events[0].text for b in r.events()] == ["pushed over", "still here", "still here"]
+    assert r.snapshots() == []
+
+
+def test_alternating_layouts_reuse_their_ids(rings, anymal):
+    producer, consumer = rings
+    gen = SyntheticTelemetry(anymal)
+    w, r = SnapshotWriter(producer), SnapshotReader(consumer)
+    got = []
+    for k in range(100):
+        s = gen.snapshot(k)
+        if k % 2:
+            s.task_errors = {**s.task_errors, "swing": np.ones(3)}
+        w.write(s)
+        got += r.snapshots()
+    assert len(got) == 100 and r.lost == 0
+    assert w._layout_id == 2 and len(r._layouts) == 2
+    assert all(("swing" in s.task_errors) == (k % 2 == 1) for k, (_, s) in enumerate(got))
+
+
+def test_a_layout_written_between_the_readers_two_reads_is_found(rings, anymal):
+    producer, consumer = rings
+    gen = SyntheticTelemetry(anymal)
+    w, r = SnapshotWriter(producer), SnapshotReader(consumer)
+    w.write(gen.snapshot(0))
+    assert len(r.snapshots()) == 1
+    orig, calls = r._read_layouts, []
+
+    def late_first_read():  # the writer's new layout lands just after this read
+        calls.append(1)
+        if len(calls) > 1:
+            orig()
+
+    r._read_layouts = late_first_read
+    s = gen.snapshot(1)
+    s.task_errors = {"new": np.arange(2.0)}
+    w.write(s)
+    got = r.snapshots()
+    assert [x.tick for _, x in got] == [1] and r.unknown_layout == 0 and len(calls) == 2

@@ -24,7 +24,11 @@ per datagram, with ``op``:
 - child → robot: ``ready`` (pid), ``error`` (message; the child then exits),
   ``command`` (id, command, args, operator), ``reply`` (id, value), ``stopped`` (stats).
 - robot → child: ``match`` / ``stats`` (id; answered by ``reply``), ``command_reply``
-  (id, accepted, reason), ``stop``.
+  (id, accepted, reason), ``stop`` (queryable off, rings drained, final ``meta``; answered
+  by ``stopped``), ``close`` (session closed, the child exits).
+
+Sends never block (a peer that stops reading makes them fail, never hang); the child's
+reads time out every 0.5 s to notice SIGTERM.
 
 The child ends when told to, on SIGTERM, or when the robot process's end of the socketpair
 closes (the robot process died): it drains the rings, publishes the final ``meta`` and closes
@@ -37,6 +41,7 @@ import argparse
 import json
 import logging
 import os
+import select
 import signal
 import socket
 import subprocess
@@ -75,12 +80,17 @@ class Channel:
         self._lock = threading.Lock()
 
     def send(self, obj: Mapping[str, Any]) -> bool:
-        """Send one message; False when the other end is gone."""
+        """Send one message without ever blocking.
+
+        Returns:
+            False when the other end is gone or not reading (its receive buffer is full:
+            a stuck peer must not hang the sender).
+        """
         data = msgpack.packb(dict(obj), use_bin_type=True)
         try:
             with self._lock:
-                self.sock.send(data)
-        except OSError:
+                self.sock.send(data, socket.MSG_DONTWAIT)
+        except OSError:  # BlockingIOError included
             return False
         return True
 
@@ -91,11 +101,14 @@ class Channel:
             TimeoutError: nothing arrived within ``timeout_s`` [s].
         """
         try:
-            self.sock.settimeout(timeout_s)
+            if timeout_s is not None:
+                ready, _, _ = select.select([self.sock], [], [], timeout_s)
+                if not ready:
+                    raise TimeoutError(f"no control message within {timeout_s} s")
             data = self.sock.recv(MAX_DATAGRAM)
         except TimeoutError:
             raise
-        except OSError:
+        except (OSError, ValueError):  # closed (ValueError: select on a closed socket)
             return None
         if not data:
             return None
@@ -219,6 +232,8 @@ class LinkProcess:
             LinkProcessError: the child exited, reported an error, or did not come up within
                 ``start_timeout_s`` (it is stopped; everything made is released).
         """
+        if self.rings is not None or self.proc is not None:
+            raise LinkProcessError("telemetry process: already started")
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.rings = Rings.create(self.ring_sizes)
         self.writer = SnapshotWriter(self.rings)
@@ -360,7 +375,8 @@ class LinkProcess:
             self._pending[rid] = fut
         try:
             if not self._chan.send({"op": op, "id": rid}):
-                raise LinkProcessError("telemetry process: control socket closed")
+                raise LinkProcessError("telemetry process: control socket closed, or the "
+                                       "process is not reading it")
             try:
                 return fut.result(timeout=timeout_s or self.request_timeout_s)
             except TimeoutError:
@@ -376,7 +392,7 @@ class LinkProcess:
 
     def stats(self) -> dict[str, Any]:
         """The child's counters (live, or the final ones once stopped) and the writer's."""
-        out: dict[str, Any] = {}
+        out: dict[str, Any] = {"running": self.running}
         if self.running and not self._stop_sent:
             try:
                 out.update(self.request("stats", 1.0))
@@ -553,11 +569,15 @@ def serve(argv: Sequence[str] | None = None) -> int:
     reader = SnapshotReader(rings)
     publisher = TelemetryPublisher(session, str(spec["robot"]), cfg)
 
-    def feed() -> None:
+    def feed() -> int:
+        k = 0
         for b in reader.events():
             publisher.enqueue_events(b.tick, b.time_s, b.events, index=b.seq)
+            k += 1
         for n, snap in reader.snapshots(limit=cfg.queue_length):
             publisher.enqueue(snap, copy=False, index=n)
+            k += 1
+        return k
 
     forwarder = _Forwarder(chan)
     commands = None
@@ -607,15 +627,18 @@ def serve(argv: Sequence[str] | None = None) -> int:
         chan.send({"op": "stopped", "stats": {**_child_stats(publisher, reader, commands),
                                               "thread_ended": ended}})
     if told_to_stop:  # keep the session until the robot process has let the viewer finish
-        _wait_close(chan, stop)
+        _wait_close(chan, stop, _child_stats(publisher, reader, commands))
     session.close()
     rings.close()
     chan.close()
     return 0
 
 
-def _wait_close(chan: Channel, stop: threading.Event) -> None:
-    """Serve ``stats`` until ``close``, end of file or SIGTERM."""
+def _wait_close(chan: Channel, stop: threading.Event, final: dict[str, Any]) -> None:
+    """Answer ``stats`` and ``match`` until ``close``, end of file or SIGTERM.
+
+    ``stats`` gets the final counters, ``match`` False (nothing is published any more).
+    """
     while not stop.is_set():
         try:
             msg = chan.recv(timeout_s=0.5)
@@ -625,6 +648,9 @@ def _wait_close(chan: Channel, stop: threading.Event) -> None:
             continue
         if msg is None or msg.get("op") == "close":
             return
+        if msg.get("op") in ("stats", "match"):
+            chan.send({"op": "reply", "id": msg.get("id"),
+                       "value": final if msg["op"] == "stats" else False})
 
 
 def _main() -> None:

@@ -89,8 +89,14 @@ class Rings:
 
     @classmethod
     def attach(cls, fds: tuple[int, int, int, int]) -> Rings:
-        """Attach to rings made by the producer (descriptors inherited)."""
-        return cls(*(ShmRing.attach(fd) for fd in fds))
+        """Attach to rings made by the producer (descriptors inherited).
+
+        State, events and RFP are read from the next item on; layouts from the oldest one
+        still held (one written before the consumer attached still describes what comes).
+        """
+        state, events, rfp, layout = fds
+        return cls(ShmRing.attach(state), ShmRing.attach(events), ShmRing.attach(rfp),
+                   ShmRing.attach(layout, from_oldest=True))
 
     @property
     def fds(self) -> tuple[int, int, int, int]:
@@ -147,6 +153,20 @@ class Layout:
             raise SchemaError(f"layout: malformed ({exc})") from exc
 
 
+MAX_WRITER_LAYOUTS = 64
+"""Layouts the writer remembers (and re-sends by id when the snapshot switches back)."""
+MAX_READER_LAYOUTS = 1024
+"""Layouts the reader keeps; the oldest ids are forgotten first."""
+
+
+@dataclass(frozen=True)
+class _WriterLayout:
+    id: int
+    nbytes: int
+    values: struct.Struct
+    encoded: bytes
+
+
 def _signature(s: TelemetrySnapshot) -> tuple[Any, ...]:
     return (s.q.shape[0], s.v.shape[0], s.tau_cmd_Nm.shape[0], tuple(s.contact_forces_N),
             tuple(s.contact_state), tuple((k, e.shape[0]) for k, e in s.task_errors.items()),
@@ -170,10 +190,10 @@ class SnapshotWriter:
     def __init__(self, rings: Rings) -> None:
         self.rings = rings
         self._sig: tuple[Any, ...] | None = None
+        self._layout: _WriterLayout | None = None
+        self._layouts: dict[tuple[Any, ...], _WriterLayout | None] = {}  # None: too large
         self._layout_id = 0
-        self._n_values = 0
         self._phase_cache: dict[str, bytes] = {}
-        self._values = struct.Struct("<0d")
         self._rfp: Rfp | None = None
         self._packer = msgpack.Packer(use_bin_type=True)
         self.written = 0
@@ -182,40 +202,51 @@ class SnapshotWriter:
         self.last_invalid = ""
 
     def write(self, s: TelemetrySnapshot) -> None:
-        """Hand one snapshot over (call from the loop thread once per tick)."""
+        """Hand one snapshot over (call from the loop thread once per tick; never raises).
+
+        The events and a new RFP are handed over even when the state item cannot be (too
+        large, or a field of the wrong shape): they are never lost with it.
+        """
+        ring = self.rings.state
+        n = -1
         try:
             sig = _signature(s)
             if sig != self._sig:
-                self._new_layout(s, sig)
-            ring = self.rings.state
-            nbytes = PHASE_BYTES + 8 * self._n_values
-            if nbytes > ring.slot_bytes:
+                self._switch_layout(s, sig)
+            lay = self._layout
+            if lay is None:
                 self.oversize += 1
-                return
-            # One flat list and one struct.pack_into: the fewest C calls (a concatenation of
-            # ~25 small arrays and tuples costs twice as much).
-            vals = [s.time_s, s.tick, s.deadline_misses, s.suf_N, s.suf_age_s]
-            vals += s.q.tolist()
-            vals += s.v.tolist()
-            vals += s.tau_cmd_Nm.tolist()
-            vals += s.tau_meas_Nm.tolist()
-            vals += s.temperature_C.tolist()
-            for f in s.contact_forces_N.values():
-                vals += f.tolist()
-            vals += s.contact_state.values()
-            for e in s.task_errors.values():
-                vals += e.tolist()
-            vals += s.stage_times_s.values()
-            vals += s.can_counters.values()
-            vals += s.bus_load.values()
-            vals += s.suf_direction.tolist()
-            vals += s.suf_thresholds_N.values()
-            n, off = ring.begin()
-            buf = ring.buffer
-            buf[off:off + PHASE_BYTES] = self._phase(s.phase)
-            self._values.pack_into(buf, off + PHASE_BYTES, *vals)
-            ring.commit(n, nbytes, self._layout_id)
-            self.written += 1
+            else:
+                # One flat list and one struct.pack_into: the fewest C calls (a
+                # concatenation of ~25 small arrays and tuples costs twice as much).
+                vals = [s.time_s, s.tick, s.deadline_misses, s.suf_N, s.suf_age_s]
+                vals += s.q.tolist()
+                vals += s.v.tolist()
+                vals += s.tau_cmd_Nm.tolist()
+                vals += s.tau_meas_Nm.tolist()
+                vals += s.temperature_C.tolist()
+                for f in s.contact_forces_N.values():
+                    vals += f.tolist()
+                vals += s.contact_state.values()
+                for e in s.task_errors.values():
+                    vals += e.tolist()
+                vals += s.stage_times_s.values()
+                vals += s.can_counters.values()
+                vals += s.bus_load.values()
+                vals += s.suf_direction.tolist()
+                vals += s.suf_thresholds_N.values()
+                k, off = ring.begin()
+                buf = ring.buffer
+                buf[off:off + PHASE_BYTES] = self._phase(s.phase)
+                lay.values.pack_into(buf, off + PHASE_BYTES, *vals)
+                ring.commit(k, lay.nbytes, lay.id)
+                n = k
+                self.written += 1
+        except (ValueError, TypeError, AttributeError, struct.error) as exc:
+            self._invalid(exc)
+        if n < 0:
+            n = ring.head  # the index the next state item will have
+        try:
             if s.events:
                 self._put(self.rings.events, [n, s.tick, s.time_s,
                                               [[e.severity, _cut(e.text), e.source]
@@ -227,11 +258,14 @@ class SnapshotWriter:
                         n, int(s.rfp.revision),
                         np.ascontiguousarray(s.rfp.vertices_N, "<f8").tobytes(),
                         np.ascontiguousarray(s.rfp.faces, "<i4").tobytes()])
-        except (ValueError, TypeError, AttributeError, struct.error) as exc:
-            self.invalid += 1
-            self.last_invalid = f"{type(exc).__name__}: {exc}"
-            if self.invalid <= 3:
-                log.warning("telemetry snapshot not packed: %s", self.last_invalid)
+        except (ValueError, TypeError, AttributeError) as exc:
+            self._invalid(exc)
+
+    def _invalid(self, exc: BaseException) -> None:
+        self.invalid += 1
+        self.last_invalid = f"{type(exc).__name__}: {exc}"
+        if self.invalid <= 3:
+            log.warning("telemetry snapshot not packed: %s", self.last_invalid)
 
     def _phase(self, phase: str) -> bytes:
         b = self._phase_cache.get(phase)
@@ -242,17 +276,37 @@ class SnapshotWriter:
                 self._phase_cache[phase] = b
         return b
 
-    def _new_layout(self, s: TelemetrySnapshot, sig: tuple[Any, ...]) -> None:
-        if s.q.ndim != 1 or s.v.ndim != 1 or s.tau_cmd_Nm.ndim != 1:
-            raise ValueError("q, v, tau_cmd_Nm: expected 1-D arrays")
-        self._layout_id += 1
-        lay = Layout(self._layout_id, sig[0], sig[1], sig[2], tuple(map(str, sig[3])),
-                     tuple(map(str, sig[4])), tuple((str(k), int(n)) for k, n in sig[5]),
-                     tuple(map(str, sig[6])), tuple(map(str, sig[7])),
-                     tuple(map(str, sig[8])), tuple(map(str, sig[9])))
-        self.rings.layout.write(lay.encode(), tag=lay.id)
-        self._sig, self._n_values = sig, lay.n_values
-        self._values = struct.Struct(f"<{lay.n_values}d")
+    def _switch_layout(self, s: TelemetrySnapshot, sig: tuple[Any, ...]) -> None:
+        """Use the layout of ``sig``.
+
+        A known one is sent again (same id, already encoded), a new one gets the next id.
+        The contact set changes with the phase, so a few layouts alternate; at most
+        :data:`MAX_WRITER_LAYOUTS` are remembered.
+        """
+        if sig in self._layouts:
+            wl = self._layouts[sig]
+        else:
+            if s.q.ndim != 1 or s.v.ndim != 1 or s.tau_cmd_Nm.ndim != 1:
+                raise ValueError("q, v, tau_cmd_Nm: expected 1-D arrays")
+            self._layout_id += 1
+            lay = Layout(self._layout_id, sig[0], sig[1], sig[2], tuple(map(str, sig[3])),
+                         tuple(map(str, sig[4])), tuple((str(k), int(n)) for k, n in sig[5]),
+                         tuple(map(str, sig[6])), tuple(map(str, sig[7])),
+                         tuple(map(str, sig[8])), tuple(map(str, sig[9])))
+            nbytes = PHASE_BYTES + 8 * lay.n_values
+            encoded = lay.encode()
+            wl = (_WriterLayout(lay.id, nbytes, struct.Struct(f"<{lay.n_values}d"), encoded)
+                  if nbytes <= self.rings.state.slot_bytes
+                  and len(encoded) <= self.rings.layout.slot_bytes else None)
+            if wl is None:
+                log.warning("telemetry: a snapshot of %d values does not fit a ring slot "
+                            "(RingSizes): such snapshots are dropped and counted", lay.n_values)
+            if len(self._layouts) >= MAX_WRITER_LAYOUTS:
+                self._layouts.pop(next(iter(self._layouts)))
+            self._layouts[sig] = wl
+        if wl is not None:
+            self.rings.layout.write(wl.encoded, tag=wl.id)
+        self._sig, self._layout = sig, wl
 
     def _put(self, ring: ShmRing, item: list[Any]) -> None:
         try:
@@ -312,11 +366,7 @@ class SnapshotReader:
 
     def snapshots(self, limit: int | None = None) -> list[tuple[int, TelemetrySnapshot]]:
         """``(index, snapshot)`` of the state items written since the last call (in order)."""
-        for _, tag, data in self.rings.layout.read():
-            try:
-                self._layouts[tag] = Layout.decode(data)
-            except SchemaError:
-                self.malformed += 1
+        self._read_layouts()
         for _, _, data in self.rings.rfp.read():
             try:
                 idx, rev, vtx, faces = msgpack.unpackb(data)
@@ -330,6 +380,9 @@ class SnapshotReader:
             while self._pending_rfp and self._pending_rfp[0][0] <= n:
                 self._rfp = self._pending_rfp.pop(0)[1]
             lay = self._layouts.get(tag)
+            if lay is None:  # written after the layouts were read: read them again
+                self._read_layouts()
+                lay = self._layouts.get(tag)
             if lay is None:
                 self.unknown_layout += 1
                 continue
@@ -338,6 +391,15 @@ class SnapshotReader:
             except (ValueError, SchemaError):
                 self.malformed += 1
         return out
+
+    def _read_layouts(self) -> None:
+        for _, tag, data in self.rings.layout.read():
+            try:
+                self._layouts[tag] = Layout.decode(data)
+            except SchemaError:
+                self.malformed += 1
+        while len(self._layouts) > MAX_READER_LAYOUTS:
+            self._layouts.pop(min(self._layouts))
 
     @property
     def lost(self) -> int:

@@ -231,8 +231,9 @@ class TelemetryPublisher:
         """Declare the publishers and start the publisher thread (daemon, named).
 
         Args:
-            feed: Called on the publisher thread before each drain (and once more after
-                :meth:`stop`), to :meth:`enqueue` what another queue holds.
+            feed: Called on the publisher thread before each drain, to :meth:`enqueue` what
+                another queue holds; returns how many it enqueued. After :meth:`stop` it is
+                called (and the queue drained) until it returns 0.
         """
         if self._thread is not None:
             raise RuntimeError("TelemetryPublisher: already started")
@@ -311,12 +312,16 @@ class TelemetryPublisher:
                     self._publish_meta(final=False)
             except Exception:  # the thread must survive anything a snapshot can cause
                 log.exception("telemetry publisher: unexpected error (continuing)")
-        if self._feed is not None:
-            try:
-                self._feed()
-            except Exception:
-                log.exception("telemetry publisher: final feed")
-        self.drain()
+        while True:  # the final feed: until the other queue is empty
+            got: object = 0
+            if self._feed is not None:
+                try:
+                    got = self._feed()
+                except Exception:
+                    log.exception("telemetry publisher: final feed")
+            self.drain()
+            if not got:
+                break
         self._publish_meta(final=True)
 
     def drain(self) -> int:

@@ -289,14 +289,21 @@ class RobotLink:
         pub.enqueue(snapshot, copy=copy)
 
     def wait_matching(self, timeout_s: float) -> bool:
-        """Wait until a subscriber matches the ``state`` topic (or the timeout [s])."""
+        """Wait until a subscriber matches the ``state`` topic (or the timeout [s]).
+
+        Raises:
+            RobotLinkError: the link is not started or its telemetry process is gone.
+        """
         deadline = time.monotonic() + timeout_s
         probe = None
         try:
             while True:
                 if self.link_process is not None:
-                    if self.link_process.matching():
-                        return True
+                    try:
+                        if self.link_process.matching():
+                            return True
+                    except LinkProcessError as exc:
+                        raise RobotLinkError(str(exc)) from exc
                 elif self.session is not None:
                     if probe is None:
                         probe = self.session.declare_publisher(topic_key(self.robot, "state"))

@@ -15,9 +15,10 @@ Memory layout (little endian)::
 ``head`` is the number of items written. Item ``n`` lives in slot ``n % n_slots``; its slot
 index field reads :data:`WRITING` while the producer fills it and ``n`` once it is complete.
 The consumer copies a slot and accepts it only when the index reads ``n`` before and after
-the copy and the CRC-32 of the copied payload matches: a slot being overwritten during the
-copy (the consumer fell a whole ring behind) is counted as lost, never delivered torn, also
-on CPUs that reorder stores.
+the copy and the CRC-32 of the copied payload, seeded with ``n``, matches: a slot being
+overwritten during the copy (the consumer fell a whole ring behind) is counted as lost, never
+delivered torn, and on CPUs that reorder stores an index seen before its payload cannot pass
+with the previous lap's payload either.
 """
 
 from __future__ import annotations
@@ -108,7 +109,8 @@ class ShmRing:
         if slot_bytes < 8:
             raise ValueError(f"slot_bytes: must be >= 8, got {slot_bytes}")
         slot_bytes = (slot_bytes + 7) // 8 * 8
-        fd = os.memfd_create(name, 0)  # no MFD_CLOEXEC: the child inherits it via pass_fds
+        # close-on-exec: only the child started with pass_fds=(fd, ...) gets it
+        fd = os.memfd_create(name, os.MFD_CLOEXEC)
         try:
             os.ftruncate(fd, HEADER_BYTES + n_slots * (SLOT_HEADER_BYTES + slot_bytes))
             with mmap.mmap(fd, HEADER_BYTES) as mm:
@@ -122,10 +124,17 @@ class ShmRing:
         return ring
 
     @classmethod
-    def attach(cls, fd: int) -> ShmRing:
-        """Map a ring created by another process (the descriptor is closed by :meth:`close`)."""
+    def attach(cls, fd: int, *, from_oldest: bool = False) -> ShmRing:
+        """Map a ring created by another process (the descriptor is closed by :meth:`close`).
+
+        Args:
+            fd: The ring's descriptor.
+            from_oldest: Start reading at the oldest item still in the ring (for items that
+                stay valid, such as layouts); default: at the next item written.
+        """
         ring = cls(fd, owner=False)
-        ring._next = ring.head  # read what comes from now on
+        head = ring.head
+        ring._next = max(0, head - ring.n_slots) if from_oldest else head
         return ring
 
     def close(self) -> None:
@@ -179,7 +188,7 @@ class ShmRing:
         slot = self._slot(n % self.n_slots)
         data = slot + SLOT_HEADER_BYTES
         _META.pack_into(self._mv, slot + 8, nbytes, tag,
-                        zlib.crc32(self._mv[data:data + nbytes]))
+                        zlib.crc32(self._mv[data:data + nbytes], n & 0xFFFFFFFF))
         _U64.pack_into(self._mv, slot, n)  # after the payload and its CRC
         _U64.pack_into(self._mv, 16, n + 1)
 
@@ -224,7 +233,7 @@ class ShmRing:
                 self.stats.lost += 1
                 continue
             data = bytes(mv[slot + SLOT_HEADER_BYTES:slot + SLOT_HEADER_BYTES + nbytes])
-            if _U64.unpack_from(mv, slot)[0] != n or zlib.crc32(data) != crc:
+            if _U64.unpack_from(mv, slot)[0] != n or zlib.crc32(data, n & 0xFFFFFFFF) != crc:
                 self.stats.lost += 1  # overwritten while copying
                 continue
             self.stats.read += 1

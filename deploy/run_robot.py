@@ -288,7 +288,11 @@ class TelemetryTap:
             if tick % 10 == 0:
                 self._can_cache = self._can(self.driver.counters.as_dict())
                 self._load = self.driver.bus_load()
-            suf = tr.suf_worker.latest() if getattr(tr, "suf_worker", None) else None
+            # the trial collected it this tick: polling the worker's queue again costs a
+            # system call and a lock per tick
+            suf = getattr(tr, "last_suf", None)
+            if suf is None and getattr(tr, "suf_worker", None) is not None:
+                suf = tr.suf_worker.latest()
             sup = getattr(tr, "supervisor", None)
             snap = self._snap(
                 tick=tick, time_s=t_s,

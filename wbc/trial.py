@@ -100,6 +100,8 @@ class WbcTrial:
         self.finished = threading.Event()
         self.fault: str | None = None
         self.last: WbcOutput | None = None
+        self.last_suf: Any = None
+        """The SUF worker's latest sample as of this tick (None: none yet or no worker)."""
         self.last_q = self.rm.q_stand()
         self.last_v = np.zeros(self.rm.nv)
         self.tau_max = desc.tau_max_Nm
@@ -223,6 +225,7 @@ class WbcTrial:
                 if tick % self.suf_every == 0:
                     self.suf_worker.submit(est.q, self.phases.contacts, t_s)
                 suf = self.suf_worker.latest()
+            self.last_suf = suf
             verdict = self.supervisor.check(t_s, state, imu, est.q, out.tau_Nm,
                                             self.phases.phase.value, suf)
             timer.record("supervise", time.perf_counter() - t2)

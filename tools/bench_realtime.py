@@ -157,6 +157,9 @@ def compare(args: argparse.Namespace) -> dict[str, Any]:
             "ticks": {c: [p[1] for p in v] for c, v in pairs.items()},
             "probe_late_percent": {c: [100 * (r.get("platform_probe") or {}).get(
                 "late_over_period_fraction", 0.0) for r in rs] for c, rs in runs.items()},
+            "viewer_state_received_missed": [
+                [(r.get("viewer") or {}).get("state_received"),
+                 (r.get("viewer") or {}).get("state_missed")] for r in runs.get("viewer", [])],
             "vs_none": verdicts, "vs_detached": vs_detached,
             "subscribers_equal_within_noise": (
                 all(v["verdict"] == "equal within noise" for v in vs_detached.values())

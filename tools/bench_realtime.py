@@ -109,6 +109,17 @@ def compare_counts(case: list[tuple[int, int]], base: list[tuple[int, int]]) -> 
             "se_percent": 100 * se, "verdict": verdict}
 
 
+def _passed_on(args: argparse.Namespace) -> list[str]:
+    """The options that go unchanged to run_robot (and to the runs of ``--compare``)."""
+    out: list[str] = []
+    for flag, value in (("--telemetry-priority", args.telemetry_priority),
+                        ("--telemetry-isolation", args.telemetry_isolation),
+                        ("--loop-cpu", args.loop_cpu)):
+        if value is not None:
+            out += [flag, str(value)]
+    return out
+
+
 def compare(args: argparse.Namespace) -> dict[str, Any]:
     """Run ``--compare`` cases interleaved for ``--rounds``; per-run figures and verdicts."""
     cases = [c.strip() for c in args.compare.split(",") if c.strip()]
@@ -120,12 +131,7 @@ def compare(args: argparse.Namespace) -> dict[str, Any]:
               str(args.suf_rate), "--trial", args.trial, "--probe", "--json"]
     if args.fifo:
         common.append("--fifo")
-    if args.telemetry_isolation is not None:
-        common += ["--telemetry-isolation", args.telemetry_isolation]
-    if args.telemetry_priority is not None:
-        common += ["--telemetry-priority", str(args.telemetry_priority)]
-    if args.loop_cpu is not None:
-        common += ["--loop-cpu", str(args.loop_cpu)]
+    common += _passed_on(args)
     runs: dict[str, list[dict[str, Any]]] = {c: [] for c in cases}
     for rnd in range(args.rounds):
         for c in cases:
@@ -272,12 +278,7 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> dict[str, Any
             cmd += ["--telemetry-rate-hz", str(args.telemetry_rate_hz)]
         if args.gil_switch_us is not None:
             cmd += ["--gil-switch-us", str(args.gil_switch_us)]
-        if args.telemetry_priority is not None:
-            cmd += ["--telemetry-priority", str(args.telemetry_priority)]
-        if args.telemetry_isolation is not None:
-            cmd += ["--telemetry-isolation", args.telemetry_isolation]
-        if args.loop_cpu is not None:
-            cmd += ["--loop-cpu", str(args.loop_cpu)]
+        cmd += _passed_on(args)
         probe = None
         if args.probe:
             probe = subprocess.Popen(

@@ -38,6 +38,7 @@ its session.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import os
@@ -48,7 +49,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import Future
 from dataclasses import asdict
 from pathlib import Path
@@ -126,6 +127,51 @@ class Channel:
         self.sock.close()
 
 
+class _Pending:
+    """Requests sent over a :class:`Channel` and waiting for their answer, by id."""
+
+    def __init__(self) -> None:
+        self._futures: dict[int, Future[Any]] = {}
+        self._lock = threading.Lock()
+        self._next = 0
+
+    @contextlib.contextmanager
+    def open(self) -> Iterator[tuple[int, Future[Any]]]:
+        """A new id and its future, forgotten when the block ends."""
+        fut: Future[Any] = Future()
+        with self._lock:
+            self._next += 1
+            rid = self._next
+            self._futures[rid] = fut
+        try:
+            yield rid, fut
+        finally:
+            with self._lock:
+                self._futures.pop(rid, None)
+
+    def resolve(self, rid: Any, value: Any) -> None:
+        """Answer request ``rid`` (unknown or already answered ids are ignored)."""
+        try:
+            key = int(rid)
+        except (TypeError, ValueError):
+            return
+        with self._lock:
+            fut = self._futures.get(key)
+        if fut is not None and not fut.done():
+            fut.set_result(value)
+
+    def fail_all(self, value: Any) -> None:
+        """End every waiting request: with ``value``, or raising it if it is an exception."""
+        with self._lock:
+            futures = list(self._futures.values())
+        for fut in futures:
+            if not fut.done():
+                if isinstance(value, BaseException):
+                    fut.set_exception(value)
+                else:
+                    fut.set_result(value)
+
+
 def publisher_config_to_json(cfg: PublisherConfig) -> dict[str, Any]:
     """The parts of a :class:`PublisherConfig` the child uses.
 
@@ -199,9 +245,7 @@ class LinkProcess:
         self._reader: threading.Thread | None = None
         self._commands: Queue[dict[str, Any] | None] = Queue()
         self._cmd_thread: threading.Thread | None = None
-        self._pending: dict[int, Future[Any]] = {}
-        self._pending_lock = threading.Lock()
-        self._next_id = 0
+        self._pending = _Pending()
         self._ready: Future[dict[str, Any]] = Future()
         self._stopped: Future[dict[str, Any]] = Future()
         self.final_stats: dict[str, Any] | None = None
@@ -368,12 +412,7 @@ class LinkProcess:
         """
         if self._chan is None or not self.running:
             raise LinkProcessError("telemetry process is not running")
-        fut: Future[Any] = Future()
-        with self._pending_lock:
-            self._next_id += 1
-            rid = self._next_id
-            self._pending[rid] = fut
-        try:
+        with self._pending.open() as (rid, fut):
             if not self._chan.send({"op": op, "id": rid}):
                 raise LinkProcessError("telemetry process: control socket closed, or the "
                                        "process is not reading it")
@@ -382,9 +421,6 @@ class LinkProcess:
             except TimeoutError:
                 raise LinkProcessError(f"telemetry process did not answer {op!r} within "
                                        f"{timeout_s or self.request_timeout_s:.1f} s") from None
-        finally:
-            with self._pending_lock:
-                self._pending.pop(rid, None)
 
     def matching(self) -> bool:
         """Whether a subscriber matches the ``state`` topic (the viewer has subscribed)."""
@@ -428,10 +464,7 @@ class LinkProcess:
             elif op == "command":
                 self._commands.put(msg)
             elif op == "reply":
-                with self._pending_lock:
-                    fut = self._pending.get(int(msg.get("id", -1)))
-                if fut is not None and not fut.done():
-                    fut.set_result(msg.get("value"))
+                self._pending.resolve(msg.get("id"), msg.get("value"))
             elif op == "stopped":
                 if not self._stopped.done():
                     self._stopped.set_result(msg.get("stats") or {})
@@ -442,10 +475,7 @@ class LinkProcess:
                                     f"exited before it was ready: {self.stderr_tail()}"})
         if not self._stopped.done():
             self._stopped.set_result({})
-        with self._pending_lock:
-            for fut in self._pending.values():
-                if not fut.done():
-                    fut.set_exception(LinkProcessError("telemetry process ended"))
+        self._pending.fail_all(LinkProcessError("telemetry process ended"))
 
     def _serve_commands(self) -> None:
         while True:
@@ -476,39 +506,25 @@ class _Forwarder:
     def __init__(self, chan: Channel, timeout_s: float = 5.0) -> None:
         self.chan = chan
         self.timeout_s = timeout_s
-        self._pending: dict[int, Future[tuple[bool, str]]] = {}
-        self._lock = threading.Lock()
-        self._next = 0
+        self._pending = _Pending()
 
     def __call__(self, command: str, args: dict[str, Any], operator: str) -> tuple[bool, str]:
-        fut: Future[tuple[bool, str]] = Future()
-        with self._lock:
-            self._next += 1
-            cid = self._next
-            self._pending[cid] = fut
-        try:
+        with self._pending.open() as (cid, fut):
             if not self.chan.send({"op": "command", "id": cid, "command": command,
                                    "args": args, "operator": operator}):
                 return False, "robot process unreachable"
             try:
-                return fut.result(timeout=self.timeout_s)
+                accepted, reason = fut.result(timeout=self.timeout_s)
             except TimeoutError:
                 return False, f"robot process did not answer within {self.timeout_s:.0f} s"
-        finally:
-            with self._lock:
-                self._pending.pop(cid, None)
+            return bool(accepted), str(reason)
 
     def answer(self, msg: Mapping[str, Any]) -> None:
-        with self._lock:
-            fut = self._pending.get(int(msg.get("id", -1)))
-        if fut is not None and not fut.done():
-            fut.set_result((bool(msg.get("accepted")), str(msg.get("reason", ""))))
+        self._pending.resolve(msg.get("id"), (bool(msg.get("accepted")),
+                                              str(msg.get("reason", ""))))
 
     def fail_all(self) -> None:
-        with self._lock:
-            for fut in self._pending.values():
-                if not fut.done():
-                    fut.set_result((False, "robot process gone"))
+        self._pending.fail_all((False, "robot process gone"))
 
 
 def _child_stats(publisher: Any, reader: SnapshotReader, commands: Any) -> dict[str, Any]:

@@ -39,7 +39,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -288,8 +288,11 @@ class RobotLink:
             return
         pub.enqueue(snapshot, copy=copy)
 
-    def wait_matching(self, timeout_s: float) -> bool:
+    def wait_matching(self, timeout_s: float,
+                      give_up: Callable[[], bool] | None = None) -> bool:
         """Wait until a subscriber matches the ``state`` topic (or the timeout [s]).
+
+        ``give_up()`` is asked every 20 ms; True ends the wait (returns False).
 
         Raises:
             RobotLinkError: the link is not started or its telemetry process is gone.
@@ -311,7 +314,7 @@ class RobotLink:
                         return True
                 else:
                     raise RobotLinkError("RobotLink: not started")
-                if time.monotonic() > deadline:
+                if time.monotonic() > deadline or (give_up is not None and give_up()):
                     return False
                 time.sleep(0.02)
         finally:
@@ -405,17 +408,17 @@ class RobotLink:
             self.viewer = subprocess.Popen(cmd, cwd=REPO, env=env, stdin=subprocess.DEVNULL,
                                            stdout=out, stderr=err, start_new_session=True)
         log.info("viewer pid %d -> %s", self.viewer.pid, self.rrd_path)
-        deadline = time.monotonic() + self.viewer_start_timeout_s
-        while not self.wait_matching(0.0):
-            if self.viewer.poll() is not None:
-                raise RobotLinkError(
-                    f"viewer exited with code {self.viewer.returncode} before it "
-                    f"subscribed: {self._viewer_stderr_tail()}")
-            if time.monotonic() > deadline:
-                raise RobotLinkError(
-                    f"viewer did not subscribe within {self.viewer_start_timeout_s:.0f} s "
-                    f"({' '.join(cmd)}): {self._viewer_stderr_tail()}")
-            time.sleep(0.02)
+        viewer = self.viewer
+        if self.wait_matching(self.viewer_start_timeout_s,
+                              give_up=lambda: viewer.poll() is not None):
+            return
+        if viewer.poll() is not None:
+            raise RobotLinkError(
+                f"viewer exited with code {viewer.returncode} before it "
+                f"subscribed: {self._viewer_stderr_tail()}")
+        raise RobotLinkError(
+            f"viewer did not subscribe within {self.viewer_start_timeout_s:.0f} s "
+            f"({' '.join(cmd)}): {self._viewer_stderr_tail()}")
 
     def _viewer_stderr_tail(self, n: int = 2000) -> str:
         """The last ``n`` characters of the viewer's stderr."""

@@ -575,7 +575,9 @@ def can_counters_from(counters: Mapping[str, Any]) -> dict[str, int]:
     """
     out: dict[str, int] = {}
     for name, val in counters.items():
-        if isinstance(val, Mapping):
+        if type(val) is int:  # the common case (and an already flat dict) first: the
+            out[str(name)] = val  # Mapping check below is an ABC check, slow per tick
+        elif isinstance(val, Mapping):
             for bus, x in val.items():
                 out[f"{name}/{bus}"] = int(x)
         elif isinstance(val, np.ndarray):

@@ -95,6 +95,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    "queryable run: their own process fed by a shared-memory ring (default: "
                    "they never hold the loop's interpreter lock), or threads of this process "
                    "(docs/telemetry.md)")
+    p.add_argument("--telemetry-handover", choices=("thread", "direct"), default="thread",
+                   help="with --telemetry-isolation process: the loop queues each snapshot "
+                   "for a packing thread (default: a deque append in the loop) or packs it "
+                   "into the shared-memory ring itself (no extra thread; ~20 µs more per "
+                   "tick in the loop)")
     p.add_argument("--telemetry-priority", type=int, default=None,
                    help="with --telemetry-isolation thread: SCHED_FIFO priority of the "
                    "publisher thread (default with --realtime-setup: 75, between the loop's "
@@ -433,7 +438,8 @@ def run(args: argparse.Namespace) -> int:
                                       thread_priority=args.telemetry_priority or None)
             link = RobotLink(desc.name, args.zenoh_config, [listen], handler, args.rrd,
                              description=desc, description_name=str(args.robot),
-                             publisher_config=pub_cfg, isolation=args.telemetry_isolation)
+                             publisher_config=pub_cfg, isolation=args.telemetry_isolation,
+                             handover=args.telemetry_handover)
             try:
                 link.start()
             except Exception as exc:

@@ -114,6 +114,7 @@ def _passed_on(args: argparse.Namespace) -> list[str]:
     out: list[str] = []
     for flag, value in (("--telemetry-priority", args.telemetry_priority),
                         ("--telemetry-isolation", args.telemetry_isolation),
+                        ("--telemetry-handover", args.telemetry_handover),
                         ("--loop-cpu", args.loop_cpu)):
         if value is not None:
             out += [flag, str(value)]
@@ -158,7 +159,8 @@ def compare(args: argparse.Namespace) -> dict[str, Any]:
     vs_detached = ({c: compare_counts(pairs[c], pairs["detached"]) for c in cases
                     if c not in ("none", "detached")} if "detached" in cases else {})
     return {"cases": cases, "rounds": args.rounds, "duration_s": args.duration,
-            "isolation": args.telemetry_isolation or "process", "loop_cpu": args.loop_cpu,
+            "isolation": args.telemetry_isolation or "process",
+            "handover": args.telemetry_handover or "thread", "loop_cpu": args.loop_cpu,
             "own_overruns": {c: [p[0] for p in v] for c, v in pairs.items()},
             "ticks": {c: [p[1] for p in v] for c, v in pairs.items()},
             "probe_late_percent": {c: [100 * (r.get("platform_probe") or {}).get(
@@ -191,6 +193,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    "(0: normal scheduling; default run_robot's)")
     p.add_argument("--telemetry-isolation", choices=("process", "thread"), default=None,
                    help="run_robot's --telemetry-isolation (default: run_robot's, process)")
+    p.add_argument("--telemetry-handover", choices=("thread", "direct"), default=None,
+                   help="run_robot's --telemetry-handover (default: run_robot's, thread)")
     p.add_argument("--loop-cpu", type=int, default=None,
                    help="passed to run_robot: the loop's CPU, everything else on the others")
     p.add_argument("--telemetry", action="store_true",
@@ -343,6 +347,7 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> dict[str, Any
         "telemetry": ("viewer" if args.viewer else "stalled" if args.stalled
                       else "detached" if args.telemetry else "none"),
         "telemetry_isolation": (s.get("telemetry") or {}).get("isolation"),
+        "telemetry_handover": (s.get("telemetry") or {}).get("handover"),
         "telemetry_process_cpu_s": ((s.get("telemetry") or {}).get("publisher") or {}).get(
             "cpu_s"),
         "stalled_subscriber_frozen": stalled_state,

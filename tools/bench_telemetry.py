@@ -416,7 +416,8 @@ def scenario(name: str, desc: Any, pool: SnapshotPool, args: argparse.Namespace,
     endpoint = tcp_endpoint(free_tcp_port())
     rrd = work / f"{name}.rrd" if name == "viewer" else None
     link = RobotLink(args.robot, None, [endpoint], None, rrd, description=desc,
-                     viewer_nice=args.viewer_nice, isolation=args.isolation)
+                     viewer_nice=args.viewer_nice, isolation=args.isolation,
+                     handover=args.handover)
     probe: Probe | None = None
     try:
         link.start()
@@ -490,7 +491,8 @@ def throughput(desc: Any, pool: SnapshotPool, args: argparse.Namespace, work: Pa
     link = RobotLink(args.robot, None, [endpoint], None, None, description=desc,
                      publisher_config=PublisherConfig(queue_length=n + 1,
                                                       dims=(7 + nj, 6 + nj, nj)),
-                     isolation=args.isolation, ring_sizes=RingSizes(state_slots=n + 1))
+                     isolation=args.isolation, handover=args.handover,
+                     ring_sizes=RingSizes(state_slots=n + 1))
     probe: Probe | None = None
     try:
         link.start()
@@ -541,7 +543,7 @@ def run_benchmark(args: argparse.Namespace) -> dict[str, Any]:
         "params": {k: v for k, v in vars(args).items()
                    if k in ("rate", "duration", "work_us", "flood_n", "flood_rates", "ring",
                              "rounds", "viewer_nice", "fifo", "gc_freeze",
-                             "switch_interval_us", "isolation")},
+                             "switch_interval_us", "isolation", "handover")},
     }
     from importlib.metadata import version
 
@@ -684,6 +686,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--isolation", choices=("process", "thread"), default="process",
                    help="RobotLink isolation: the telemetry process fed by a shared-memory "
                    "ring (default, as run_robot) or a publisher thread in the loop's process")
+    p.add_argument("--handover", choices=("thread", "direct"), default="thread",
+                   help="process isolation: the loop queues each snapshot for a packing "
+                   "thread (default, as run_robot) or packs it into the ring itself")
     p.add_argument("--quick", action="store_true", help="tiny sizes (figures not meaningful)")
     p.add_argument("--_probe", dest="probe", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--connect", default=None, help=argparse.SUPPRESS)

@@ -58,16 +58,19 @@ def _wait(pred, timeout_s: float) -> bool:
     return pred()
 
 
-def test_overflow_while_the_telemetry_process_is_frozen_is_counted_exactly(make_link, anymal):
-    link = make_link()
+@pytest.mark.parametrize("handover", ["thread", "direct"])
+def test_overflow_while_the_telemetry_process_is_frozen_is_counted_exactly(make_link, anymal,
+                                                                          handover):
+    link = make_link(handover=handover)
     link.start()
     gen = SyntheticTelemetry(anymal)
     assert link.proc is not None
     os.kill(link.proc.pid, signal.SIGSTOP)
     try:
-        n = 300  # into 64 slots while nobody reads
+        n = 300  # into 64 slots while nobody reads (and a hand-over queue as long)
         for k in range(n):
             link.publish(gen.snapshot(k))
+        assert link.flush(timeout_s=20.0)
     finally:
         os.kill(link.proc.pid, signal.SIGCONT)
     stats = link.stop()
@@ -78,7 +81,13 @@ def test_overflow_while_the_telemetry_process_is_frozen_is_counted_exactly(make_
     assert stats["queue_dropped"] >= n - 64 and stats["ring"]["state_lost"] >= n - 64
     assert stats["events_dropped"] == 0  # event batches have their own ring
     after = link.stats()  # the final counters and the loop side's stay readable
-    assert after["writer"]["written"] == n and after["processed"] == stats["processed"]
+    assert after["processed"] == stats["processed"]
+    if handover == "direct":
+        assert after["writer"]["written"] == n
+    else:  # what the hand-over queue dropped never reached the writer, and is counted too
+        h = after["handover"]
+        assert h["put"] == n and h["packed"] == after["writer"]["written"] <= n
+        assert h["queued"] == 0 and h["extras_dropped"] == 0
     link.publish(gen.snapshot(n))  # a no-op once stopped, never an error
     assert stats["published"]["events"] == sum(1 for k in range(n) if gen.snapshot(k).events)
 
@@ -123,7 +132,8 @@ def test_a_dead_telemetry_process_never_stops_the_loop(make_link, anymal):
     assert _wait(lambda: not link.running, 30.0)
     gen = SyntheticTelemetry(anymal)
     for k in range(10):
-        link.publish(gen.snapshot(k))  # still just a ring write
+        link.publish(gen.snapshot(k))  # still just a hand-over
+    assert link.flush(timeout_s=10.0)  # and the packing thread still writes the ring
     stats = link.stats()
     assert stats["writer"]["written"] == 10
     with pytest.raises(LinkProcessError, match="not running"):

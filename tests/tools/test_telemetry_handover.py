@@ -6,12 +6,14 @@ import os
 import subprocess
 import sys
 import textwrap
+import time
 
 import numpy as np
 import pytest
 
 from tools.telemetry.packing import (
     MAX_EVENT_TEXT,
+    HandoverThread,
     Rings,
     RingSizes,
     SnapshotReader,
@@ -41,6 +43,20 @@ def test_ring_delivers_in_order_and_counts_overwritten_items():
         assert [n for n, _, _ in got] == list(range(17, 25))
         assert reader.stats.lost == 12 and reader.stats.read == 13
         assert list(reader.read()) == []
+        reader.close()
+
+
+def test_skipped_indices_are_counted_as_lost_never_delivered():
+    with ShmRing.create(8, 64) as ring:
+        reader = _attach_copy(ring)
+        for k in range(10):  # wrapped once: the slots the skip passes hold older items
+            ring.write(b"a%d" % k)
+            assert len(list(reader.read())) == 1
+        ring.skip(3)
+        assert ring.write(b"after") == 13
+        got = list(reader.read())
+        assert [(n, d) for n, _, d in got] == [(13, b"after")]
+        assert reader.stats.lost == 3
         reader.close()
 
 
@@ -278,3 +294,50 @@ def test_a_layout_written_between_the_readers_two_reads_is_found(rings, anymal):
     w.write(s)
     got = r.snapshots()
     assert [x.tick for _, x in got] == [1] and r.unknown_layout == 0 and len(calls) == 2
+
+
+def test_the_handover_thread_packs_in_order_and_counts_its_own_overflow(rings, anymal):
+    producer, consumer = rings
+    gen = SyntheticTelemetry(anymal)
+    snaps = [gen.snapshot(k) for k in range(20)]
+    for k in (3, 11, 17):  # events on a dropped tick (3, 11) and on a kept one (17)
+        snaps[k].events = [SafetyEvent("warning", f"tick {k}", "test")]
+    w, r = SnapshotWriter(producer), SnapshotReader(consumer)
+    h = HandoverThread(w, queue_length=4, poll_period_s=1.0)  # packs once, then waits 1 s
+    try:
+        time.sleep(0.1)
+        for s in snaps:  # 20 within the thread's wait: the queue keeps the last 4
+            h.put(s)
+        assert h.queued == 4
+        assert h.flush(timeout_s=5.0)
+        got = r.snapshots()
+        assert [n for n, _ in got] == [16, 17, 18, 19]  # the ring index is the put index
+        assert r.lost == 16  # the 16 the queue dropped, counted by the consumer
+        for n, s in got:
+            _assert_same(snaps[n], s)
+        batches = r.events()
+        assert [(b.index, b.events[0].text) for b in batches] == [
+            (3, "tick 3"), (11, "tick 11"), (17, "tick 17")]
+        assert h.packed == 4 and h.extras_dropped == 0 and w.written == 4
+    finally:
+        assert h.close()
+    h.put(snaps[0])  # after close: ignored, never an error
+    assert h.queued == 0 and h.put_count == 20
+
+
+def test_the_handover_thread_counts_lost_event_batches(rings, anymal):
+    producer, consumer = rings
+    gen = SyntheticTelemetry(anymal)
+    w, r = SnapshotWriter(producer), SnapshotReader(consumer)
+    h = HandoverThread(w, queue_length=4, extras_length=2, poll_period_s=1.0)
+    try:
+        time.sleep(0.1)
+        for k in range(6):
+            s = gen.snapshot(k)
+            s.events = [SafetyEvent("info", f"tick {k}", "test")]
+            h.put(s)
+        assert h.flush(timeout_s=5.0)
+        assert [b.tick for b in r.events()] == [4, 5]
+        assert h.extras_dropped == 4
+    finally:
+        h.close()

@@ -58,7 +58,13 @@ from typing import Any
 
 import msgpack
 
-from tools.telemetry.packing import Rings, RingSizes, SnapshotReader, SnapshotWriter
+from tools.telemetry.packing import (
+    HandoverThread,
+    Rings,
+    RingSizes,
+    SnapshotReader,
+    SnapshotWriter,
+)
 from tools.telemetry.publisher import PublisherConfig
 from tools.telemetry.schema import TelemetrySnapshot, TopicPolicy
 
@@ -66,6 +72,7 @@ log = logging.getLogger(__name__)
 
 REPO = Path(__file__).resolve().parents[2]
 MAX_DATAGRAM = 1 << 20
+HANDOVERS = ("thread", "direct")
 CommandHandler = Callable[[str, dict[str, Any], str], tuple[bool, str]]
 
 
@@ -208,6 +215,10 @@ class LinkProcess:
         command_handler: Decides operator commands (runs on this object's command thread;
             must be thread-safe); ``None``: no queryable.
         ring_sizes: Slots of the shared-memory rings.
+        handover: How :meth:`publish` hands a snapshot over: ``"thread"`` (default) queues
+            it for this object's packing thread (:class:`~tools.telemetry.packing.
+            HandoverThread`: a ``deque.append`` in the loop thread); ``"direct"`` packs it
+            into the ring in the calling thread (no other thread; ≈ 8 µs more per tick).
         log_dir: Where the child's stderr goes.
         python: Interpreter of the child (default: this one).
         start_timeout_s: Longest wait for the child's session [s].
@@ -221,7 +232,8 @@ class LinkProcess:
 
     def __init__(self, robot: str, zenoh_config_path: Path | None, listen: Sequence[str],
                  publisher_config: PublisherConfig, command_handler: CommandHandler | None,
-                 *, ring_sizes: RingSizes | None = None, log_dir: Path,
+                 *, ring_sizes: RingSizes | None = None, handover: str = "thread",
+                 log_dir: Path,
                  python: str | None = None, start_timeout_s: float = 30.0,
                  request_timeout_s: float = 5.0, command_rate_per_s: float = 2.0,
                  command_burst: int = 3) -> None:
@@ -231,6 +243,11 @@ class LinkProcess:
         self.publisher_config = publisher_config
         self.command_handler = command_handler
         self.ring_sizes = ring_sizes or RingSizes()
+        if handover not in HANDOVERS:
+            raise ValueError(f"handover: {handover!r} not in {HANDOVERS}")
+        self.handover = handover
+        self._handover: HandoverThread | None = None
+        self._spent_handover: HandoverThread | None = None
         self.log_dir = Path(log_dir)
         self.python = python or sys.executable
         self.start_timeout_s = start_timeout_s
@@ -281,6 +298,12 @@ class LinkProcess:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.rings = Rings.create(self.ring_sizes)
         self.writer = SnapshotWriter(self.rings)
+        if self.handover == "thread":
+            cfg = self.publisher_config
+            self._handover = HandoverThread(  # as long as the ring: it is the buffer
+                self.writer, queue_length=self.ring_sizes.state_slots,
+                extras_length=cfg.event_queue_length, poll_period_s=cfg.poll_period_s,
+                name=f"link-pack-{self.robot}")
         ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         try:
             theirs.set_inheritable(True)
@@ -328,6 +351,7 @@ class LinkProcess:
         if self.proc is None or self._chan is None or self._stop_sent:
             return self.final_stats
         self._stop_sent = True
+        self._close_handover(timeout_s)
         if self.proc.poll() is None and self._chan.send({"op": "stop"}):
             try:
                 self.final_stats = self._stopped.result(timeout=timeout_s) or None
@@ -375,7 +399,15 @@ class LinkProcess:
         self.close(timeout_s)
         return self.final_stats
 
+    def _close_handover(self, timeout_s: float) -> None:
+        h, self._handover = self._handover, None
+        if h is not None:
+            self._spent_handover = h
+            if not h.close(timeout_s):
+                log.error("telemetry hand-over thread did not finish within %.0f s", timeout_s)
+
     def _release(self) -> None:
+        self._close_handover(5.0)
         if self.writer is not None:
             self._spent_writer, self.writer = self.writer, None  # publish() is a no-op now
         if self.rings is not None:
@@ -397,10 +429,26 @@ class LinkProcess:
     # ------------------------------------------------------------------ control loop
 
     def publish(self, snapshot: TelemetrySnapshot) -> None:
-        """Write this tick's snapshot into the ring (the loop thread; never blocks)."""
+        """Hand this tick's snapshot over (the loop thread; never blocks, never raises).
+
+        Ownership passes here (the packing thread reads it later): do not mutate it.
+        """
+        h = self._handover
+        if h is not None:
+            h.put(snapshot)
+            return
         w = self.writer
-        if w is not None:
+        if w is not None and not self._stop_sent:
             w.write(snapshot)
+
+    def flush(self, timeout_s: float = 5.0) -> bool:
+        """Wait until the snapshots published so far are in the rings (``handover="thread"``).
+
+        Returns:
+            False when the packing thread did not get there within ``timeout_s`` [s].
+        """
+        h = self._handover
+        return True if h is None else h.flush(timeout_s)
 
     # ------------------------------------------------------------------ requests
 
@@ -440,6 +488,10 @@ class LinkProcess:
         if w is not None:
             out["writer"] = {"written": w.written, "oversize": w.oversize,
                              "invalid": w.invalid, "last_invalid": w.last_invalid}
+        h = self._handover or self._spent_handover
+        if h is not None:
+            out["handover"] = {"put": h.put_count, "packed": h.packed, "queued": h.queued,
+                               "extras_dropped": h.extras_dropped}
         out["commands_handled"] = self.commands_handled
         return out
 

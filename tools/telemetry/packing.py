@@ -24,6 +24,9 @@ from __future__ import annotations
 
 import logging
 import struct
+import threading
+import time
+from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
@@ -201,14 +204,30 @@ class SnapshotWriter:
         self.invalid = 0
         self.last_invalid = ""
 
-    def write(self, s: TelemetrySnapshot) -> None:
-        """Hand one snapshot over (call from the loop thread once per tick; never raises).
+    def write(self, s: TelemetrySnapshot, index: int | None = None) -> None:
+        """Hand one snapshot over (once per tick, from one thread; never raises).
 
         The events and a new RFP are handed over even when the state item cannot be (too
         large, or a field of the wrong shape): they are never lost with it.
+
+        Args:
+            s: The snapshot.
+            index: Its index in the producer's count, as in :meth:`write_state`.
+        """
+        self.write_extras(s, self.write_state(s, index))
+
+    def write_state(self, s: TelemetrySnapshot, index: int | None = None) -> int:
+        """Write the state item of ``s``; returns the ring index it has (or would have had).
+
+        Args:
+            s: The snapshot.
+            index: Its index in the producer's count when snapshots may have been lost
+                before they reached this writer (a bounded hand-over queue): the ring skips
+                ahead to it, so the consumer counts the gap as lost. ``None``: the next one.
         """
         ring = self.rings.state
-        n = -1
+        if index is not None and index > ring.head:
+            ring.skip(index - ring.head)
         try:
             sig = _signature(s)
             if sig != self._sig:
@@ -240,22 +259,24 @@ class SnapshotWriter:
                 buf[off:off + PHASE_BYTES] = self._phase(s.phase)
                 lay.values.pack_into(buf, off + PHASE_BYTES, *vals)
                 ring.commit(k, lay.nbytes, lay.id)
-                n = k
                 self.written += 1
+                return k
         except (ValueError, TypeError, AttributeError, struct.error) as exc:
             self._invalid(exc)
-        if n < 0:
-            n = ring.head  # the index the next state item will have
+        return ring.head  # the index the next state item will have
+
+    def write_extras(self, s: TelemetrySnapshot, index: int) -> None:
+        """Write the events of ``s`` and its RFP if new (state item ``index``; never raises)."""
         try:
             if s.events:
-                self._put(self.rings.events, [n, s.tick, s.time_s,
+                self._put(self.rings.events, [index, s.tick, s.time_s,
                                               [[e.severity, _cut(e.text), e.source]
                                                for e in s.events]])
             if s.rfp is not None and s.rfp is not self._rfp:
                 prev, self._rfp = self._rfp, s.rfp
                 if prev is None or prev.revision != s.rfp.revision:
                     self._put(self.rings.rfp, [
-                        n, int(s.rfp.revision),
+                        index, int(s.rfp.revision),
                         np.ascontiguousarray(s.rfp.vertices_N, "<f8").tobytes(),
                         np.ascontiguousarray(s.rfp.faces, "<i4").tobytes()])
         except (ValueError, TypeError, AttributeError) as exc:
@@ -317,6 +338,139 @@ class SnapshotWriter:
         except BaseException:
             self._packer.reset()
             raise
+
+
+class HandoverThread:
+    """Takes snapshots from the loop thread in a bounded queue; a thread packs them into rings.
+
+    The loop thread's :meth:`put` is a ``deque.append`` (≈ 1 µs; no lock, no system call,
+    no wake-up): the packing (:meth:`SnapshotWriter.write`, ≈ 8 µs warm, 20–30 µs in a loop
+    whose caches the other processes have cooled) runs on this object's thread, which polls
+    every ``poll_period_s``, packs one snapshot at a time and yields the interpreter lock
+    between them.
+
+    Nothing is lost silently: a full queue drops its oldest snapshot, and the ring skips that
+    index, so the telemetry process counts it in ``queue_dropped`` as any other loss. Events
+    and a new RFP go through a second queue and are handed over even when their state
+    snapshot is dropped; an overflow of that one is counted in ``extras_dropped``.
+
+    Args:
+        writer: The rings' writer (this thread becomes its only caller).
+        queue_length: Snapshots held [-] (≈ 0.64 s at 400 Hz for 256).
+        extras_length: Ticks with events or a new RFP held.
+        poll_period_s: How often the thread looks at the queue [s] (adds at most this much
+            latency).
+        name: Thread name.
+    """
+
+    def __init__(self, writer: SnapshotWriter, *, queue_length: int = 256,
+                 extras_length: int = 1024, poll_period_s: float = 0.002,
+                 name: str = "telemetry-handover") -> None:
+        if queue_length < 1 or extras_length < 1:
+            raise ValueError("queue_length, extras_length: must be >= 1")
+        if not 0 < poll_period_s <= 1.0:
+            raise ValueError(f"poll_period_s: must be in (0, 1] s, got {poll_period_s}")
+        self.writer = writer
+        self.poll_period_s = poll_period_s
+        self._q: deque[tuple[int, TelemetrySnapshot]] = deque(maxlen=queue_length)
+        self._x: deque[tuple[int, int, TelemetrySnapshot]] = deque(maxlen=extras_length)
+        self._n = 0  # snapshots put (loop thread)
+        self._n_x = 0  # extras put (loop thread)
+        self._last_rfp: Rfp | None = None
+        self._next_x = 0  # next extras sequence expected (handover thread)
+        self.extras_dropped = 0
+        self.packed = 0
+        self._through = 0  # snapshots 0 .. _through - 1 are in the ring (or were dropped)
+        self._stop = threading.Event()
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def put(self, s: TelemetrySnapshot) -> None:
+        """Queue this tick's snapshot (the loop thread; never blocks, never raises).
+
+        Ownership passes here: do not mutate ``s`` afterwards.
+        """
+        if self._closed:
+            return
+        n = self._n
+        self._n = n + 1
+        self._q.append((n, s))  # atomic; a full deque drops its oldest
+        rfp = s.rfp
+        if s.events or (rfp is not None and rfp is not self._last_rfp):
+            if rfp is not None:
+                self._last_rfp = rfp
+            k = self._n_x
+            self._n_x = k + 1
+            self._x.append((k, n, s))
+
+    @property
+    def put_count(self) -> int:
+        """Snapshots put so far."""
+        return self._n
+
+    @property
+    def queued(self) -> int:
+        """Snapshots waiting to be packed."""
+        return len(self._q)
+
+    def _drain(self) -> None:
+        """Pack everything queued, each tick's extras right after its state item."""
+        q = self._q
+        while q:
+            n, s = q.popleft()
+            self._extras(before=n)  # of ticks whose state item was dropped
+            self.writer.write_state(s, n)
+            self.packed += 1
+            self._extras(before=n + 1)
+            self._through = n + 1
+            time.sleep(0)  # the interpreter lock back to the loop between snapshots
+        self._extras(before=None)
+
+    def _extras(self, before: int | None) -> None:
+        x = self._x
+        while x and (before is None or x[0][1] < before):
+            k, n, s = x.popleft()
+            if k > self._next_x:
+                self.extras_dropped += k - self._next_x
+            self._next_x = k + 1
+            self.writer.write_extras(s, n)
+
+    def flush(self, timeout_s: float) -> bool:
+        """Wait until what was put before this call is in the rings (or dropped).
+
+        Returns:
+            False when that took longer than ``timeout_s`` [s].
+        """
+        target, target_x = self._n, self._n_x
+        deadline = time.monotonic() + timeout_s
+        while self._through < target or self._next_x < target_x:
+            if time.monotonic() > deadline or not self._thread.is_alive():
+                return False
+            time.sleep(self.poll_period_s)
+        return True
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self._drain()
+            except Exception:  # never reached (the writer does not raise): keep going
+                log.exception("telemetry hand-over: packing failed")
+            self._stop.wait(self.poll_period_s)
+
+    def close(self, timeout_s: float = 5.0) -> bool:
+        """Stop taking snapshots, pack what is queued, end the thread (idempotent).
+
+        Returns:
+            Whether the thread ended within ``timeout_s`` [s] with the queue empty.
+        """
+        self._closed = True
+        self._stop.set()
+        self._thread.join(timeout_s)
+        if self._thread.is_alive():
+            return False
+        self._drain()
+        return not self._q and not self._x
 
 
 def _cut(text: str) -> str:

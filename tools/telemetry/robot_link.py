@@ -48,7 +48,7 @@ import numpy as np
 import numpy.typing as npt
 import zenoh
 
-from tools.telemetry.link_process import LinkProcess, LinkProcessError
+from tools.telemetry.link_process import HANDOVERS, LinkProcess, LinkProcessError
 from tools.telemetry.packing import RingSizes
 from tools.telemetry.publisher import PublisherConfig, TelemetryPublisher
 from tools.telemetry.schema import SEVERITIES, Rfp, SafetyEvent, TelemetrySnapshot, topic_key
@@ -102,6 +102,8 @@ class RobotLink:
         isolation: ``"process"`` (default): session, publisher and command queryable in the
             telemetry process; ``"thread"``: in this process (see the module docstring).
         ring_sizes: Shared-memory ring slots (``isolation="process"``).
+        handover: ``isolation="process"``: ``"thread"`` (default) or ``"direct"``, see
+            :class:`~tools.telemetry.link_process.LinkProcess`.
     """
 
     def __init__(self, robot: str, zenoh_config_path: Path | None, listen: Sequence[str],
@@ -113,12 +115,16 @@ class RobotLink:
                  viewer_start_timeout_s: float = 90.0, viewer_stop_timeout_s: float = 60.0,
                  viewer_log_dir: Path | None = None, python: str | None = None,
                  viewer_nice: int = 10, viewer_idle: bool = True,
-                 isolation: str = "process", ring_sizes: RingSizes | None = None) -> None:
+                 isolation: str = "process", ring_sizes: RingSizes | None = None,
+                 handover: str = "thread") -> None:
         topic_key(robot, "state")  # validates the name
         if isolation not in ISOLATIONS:
             raise ValueError(f"isolation: expected one of {ISOLATIONS}, got {isolation!r}")
         self.isolation = isolation
         self.ring_sizes = ring_sizes
+        if handover not in HANDOVERS:
+            raise ValueError(f"handover: expected one of {HANDOVERS}, got {handover!r}")
+        self.handover = handover
         self.robot = robot
         self.zenoh_config_path = zenoh_config_path
         self.listen = list(listen)
@@ -176,7 +182,7 @@ class RobotLink:
                 self.link_process = LinkProcess(
                     self.robot, self.zenoh_config_path, self.listen, cfg,
                     self.command_handler, ring_sizes=self.ring_sizes,
-                    log_dir=self._log_dir(), python=self.python)
+                    handover=self.handover, log_dir=self._log_dir(), python=self.python)
                 try:
                     self.link_process.start()
                 except LinkProcessError as exc:
@@ -329,6 +335,8 @@ class RobotLink:
                                "stopped": self._stopped,
                                "published_while_not_running": self._not_running}
         out["isolation"] = self.isolation
+        if self.isolation == "process":
+            out["handover"] = self.handover
         if self.link_process is not None:
             pub = self.link_process.stats()
             if "commands" in pub:

@@ -192,6 +192,14 @@ class ShmRing:
         _U64.pack_into(self._mv, slot, n)  # after the payload and its CRC
         _U64.pack_into(self._mv, 16, n + 1)
 
+    def skip(self, k: int) -> None:
+        """Leave out the next ``k`` indices (items lost before they reached the ring).
+
+        Their slots keep older indices, so the consumer counts them as lost.
+        """
+        if k > 0:
+            _U64.pack_into(self._mv, 16, self.head + k)
+
     def write(self, payload: bytes | bytearray | memoryview, tag: int = 0) -> int:
         """Copy one item into the ring (overwriting the oldest); returns its index.
 

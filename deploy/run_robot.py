@@ -98,8 +98,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--telemetry-handover", choices=("thread", "direct"), default="thread",
                    help="with --telemetry-isolation process: the loop queues each snapshot "
                    "for a packing thread (default: a deque append in the loop) or packs it "
-                   "into the shared-memory ring itself (no extra thread; ~20 µs more per "
-                   "tick in the loop)")
+                   "into the shared-memory ring itself (no extra thread; 8 µs more per tick "
+                   "warm, 20-30 µs in a running loop)")
     p.add_argument("--telemetry-priority", type=int, default=None,
                    help="with --telemetry-isolation thread: SCHED_FIFO priority of the "
                    "publisher thread (default with --realtime-setup: 75, between the loop's "

@@ -34,10 +34,11 @@ def _dims(desc):
 def make_link(tmp_path, anymal):
     made: list[LinkProcess] = []
 
-    def make(handler=None, **kw):
+    def make(handler=None, poll_period_s=0.002, **kw):
         kw.setdefault("ring_sizes", RingSizes(state_slots=64))
         link = LinkProcess(ROBOT, None, [tcp_endpoint(free_tcp_port())],
-                           PublisherConfig(dims=_dims(anymal)), handler,
+                           PublisherConfig(dims=_dims(anymal), poll_period_s=poll_period_s),
+                           handler,
                            log_dir=tmp_path / f"link{len(made)}", **kw)
         made.append(link)
         return link
@@ -61,7 +62,8 @@ def _wait(pred, timeout_s: float) -> bool:
 @pytest.mark.parametrize("handover", ["thread", "direct"])
 def test_overflow_while_the_telemetry_process_is_frozen_is_counted_exactly(make_link, anymal,
                                                                           handover):
-    link = make_link(handover=handover)
+    # a 1 s poll: the packing thread falls behind and its queue (64, as the ring) overflows
+    link = make_link(handover=handover, poll_period_s=1.0)
     link.start()
     gen = SyntheticTelemetry(anymal)
     assert link.proc is not None
@@ -86,7 +88,7 @@ def test_overflow_while_the_telemetry_process_is_frozen_is_counted_exactly(make_
         assert after["writer"]["written"] == n
     else:  # what the hand-over queue dropped never reached the writer, and is counted too
         h = after["handover"]
-        assert h["put"] == n and h["packed"] == after["writer"]["written"] <= n
+        assert h["put"] == n and h["packed"] == after["writer"]["written"] < n
         assert h["queued"] == 0 and h["extras_dropped"] == 0
     link.publish(gen.snapshot(n))  # a no-op once stopped, never an error
     assert stats["published"]["events"] == sum(1 for k in range(n) if gen.snapshot(k).events)

@@ -6,7 +6,6 @@ import os
 import subprocess
 import sys
 import textwrap
-import time
 
 import numpy as np
 import pytest
@@ -303,13 +302,13 @@ def test_the_handover_thread_packs_in_order_and_counts_its_own_overflow(rings, a
     for k in (3, 11, 17):  # events on a dropped tick (3, 11) and on a kept one (17)
         snaps[k].events = [SafetyEvent("warning", f"tick {k}", "test")]
     w, r = SnapshotWriter(producer), SnapshotReader(consumer)
-    h = HandoverThread(w, queue_length=4, poll_period_s=1.0)  # packs once, then waits 1 s
+    h = HandoverThread(w, queue_length=4, start=False)
     try:
-        time.sleep(0.1)
-        for s in snaps:  # 20 within the thread's wait: the queue keeps the last 4
+        for s in snaps:  # 20 before the thread runs: the queue keeps the last 4
             h.put(s)
         assert h.queued == 4
-        assert h.flush(timeout_s=5.0)
+        h.start()
+        assert h.flush(timeout_s=10.0)
         got = r.snapshots()
         assert [n for n, _ in got] == [16, 17, 18, 19]  # the ring index is the put index
         assert r.lost == 16  # the 16 the queue dropped, counted by the consumer
@@ -318,6 +317,7 @@ def test_the_handover_thread_packs_in_order_and_counts_its_own_overflow(rings, a
         batches = r.events()
         assert [(b.index, b.events[0].text) for b in batches] == [
             (3, "tick 3"), (11, "tick 11"), (17, "tick 17")]
+        assert consumer.events.stats.lost == 0
         assert h.packed == 4 and h.extras_dropped == 0 and w.written == 4
     finally:
         assert h.close()
@@ -325,19 +325,21 @@ def test_the_handover_thread_packs_in_order_and_counts_its_own_overflow(rings, a
     assert h.queued == 0 and h.put_count == 20
 
 
-def test_the_handover_thread_counts_lost_event_batches(rings, anymal):
+def test_event_batches_lost_in_the_handover_are_a_gap_the_consumer_counts(rings, anymal):
     producer, consumer = rings
     gen = SyntheticTelemetry(anymal)
     w, r = SnapshotWriter(producer), SnapshotReader(consumer)
-    h = HandoverThread(w, queue_length=4, extras_length=2, poll_period_s=1.0)
+    h = HandoverThread(w, queue_length=4, extras_length=2, start=False)
     try:
-        time.sleep(0.1)
         for k in range(6):
             s = gen.snapshot(k)
             s.events = [SafetyEvent("info", f"tick {k}", "test")]
             h.put(s)
-        assert h.flush(timeout_s=5.0)
-        assert [b.tick for b in r.events()] == [4, 5]
+        h.start()
+        assert h.flush(timeout_s=10.0)
+        batches = r.events()
+        assert [(b.seq, b.tick) for b in batches] == [(4, 4), (5, 5)]
+        assert consumer.events.stats.lost == 4  # what the telemetry process reports
         assert h.extras_dropped == 4
     finally:
-        h.close()
+        assert h.close()

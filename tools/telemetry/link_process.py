@@ -6,8 +6,10 @@ takes the lock each time the loop releases it (every CAN send and receive, every
 the loop waits. Measured in session 3 (docs/telemetry.md): a viewer or a stalled subscriber
 cost the loop 0.1–0.8 % of its ticks. Here the robot process keeps only:
 
-- the loop thread's :class:`~tools.telemetry.packing.SnapshotWriter`: a copy of each snapshot
-  into a shared-memory ring slot (no lock, no system call);
+- the loop thread's hand-over of each snapshot to a bounded queue (a ``deque.append``), and one
+  thread that packs them into shared-memory ring slots
+  (:class:`~tools.telemetry.packing.HandoverThread`; no serialisation, no lock, no system
+  call; ``handover="direct"`` packs in the loop thread instead);
 - one thread blocked in ``recv`` on a socketpair, which wakes only for an operator command or
   a reply to the link's own requests.
 
@@ -218,7 +220,8 @@ class LinkProcess:
         handover: How :meth:`publish` hands a snapshot over: ``"thread"`` (default) queues
             it for this object's packing thread (:class:`~tools.telemetry.packing.
             HandoverThread`: a ``deque.append`` in the loop thread); ``"direct"`` packs it
-            into the ring in the calling thread (no other thread; ≈ 8 µs more per tick).
+            into the ring in the calling thread (no other thread; ≈ 8 µs more per tick warm,
+            20–30 µs in a running loop).
         log_dir: Where the child's stderr goes.
         python: Interpreter of the child (default: this one).
         start_timeout_s: Longest wait for the child's session [s].
@@ -248,6 +251,7 @@ class LinkProcess:
         self.handover = handover
         self._handover: HandoverThread | None = None
         self._spent_handover: HandoverThread | None = None
+        self._n_direct = 0
         self.log_dir = Path(log_dir)
         self.python = python or sys.executable
         self.start_timeout_s = start_timeout_s
@@ -433,13 +437,18 @@ class LinkProcess:
 
         Ownership passes here (the packing thread reads it later): do not mutate it.
         """
-        h = self._handover
-        if h is not None:
-            h.put(snapshot)
+        if self.handover == "thread":  # never also written from here: one producer per ring
+            h = self._handover
+            if h is not None:
+                h.put(snapshot)
             return
         w = self.writer
         if w is not None and not self._stop_sent:
-            w.write(snapshot)
+            # by index as the hand-over thread does: a snapshot that cannot be packed is a
+            # gap the child counts (queue_dropped), in both modes
+            n = self._n_direct
+            self._n_direct = n + 1
+            w.write(snapshot, n)
 
     def flush(self, timeout_s: float = 5.0) -> bool:
         """Wait until the snapshots published so far are in the rings (``handover="thread"``).

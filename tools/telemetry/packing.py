@@ -1,9 +1,11 @@
 """Hand-over of telemetry snapshots from the control loop to the telemetry process.
 
 The loop thread must not serialise (msgpack of a whole snapshot costs more than the 50 µs
-enqueue budget) and must not share its interpreter lock with a publisher thread. So the loop
-writes each snapshot as one flat float64 vector straight into a slot of a shared-memory ring
-(:mod:`tools.telemetry.shm_ring`), and the telemetry process turns it back into a
+enqueue budget) and must not share its interpreter lock with a publisher thread. So each
+snapshot goes as one flat float64 vector into a slot of a shared-memory ring
+(:mod:`tools.telemetry.shm_ring`), written by :class:`SnapshotWriter` either in the loop
+thread or, by default, on a :class:`HandoverThread` that the loop feeds with a
+``deque.append``; the telemetry process turns it back into a
 :class:`~tools.telemetry.schema.TelemetrySnapshot`:
 
 - **layout**: which names and lengths the vector holds (contacts, tasks, stages, CAN
@@ -349,10 +351,12 @@ class HandoverThread:
     every ``poll_period_s``, packs one snapshot at a time and yields the interpreter lock
     between them.
 
-    Nothing is lost silently: a full queue drops its oldest snapshot, and the ring skips that
-    index, so the telemetry process counts it in ``queue_dropped`` as any other loss. Events
-    and a new RFP go through a second queue and are handed over even when their state
-    snapshot is dropped; an overflow of that one is counted in ``extras_dropped``.
+    Nothing is lost silently: a full queue drops its oldest snapshot, and the state ring skips
+    that index, so the telemetry process counts it in ``queue_dropped`` as any other loss.
+    Events and a new RFP go through a second queue and are handed over even when their state
+    snapshot is dropped; when that one overflows, the events ring skips the lost batches'
+    indices (``events_dropped`` in the telemetry process) and ``extras_dropped`` counts the
+    entries (events or RFP) here. A snapshot put while :meth:`close` runs is not delivered.
 
     Args:
         writer: The rings' writer (this thread becomes its only caller).
@@ -361,29 +365,38 @@ class HandoverThread:
         poll_period_s: How often the thread looks at the queue [s] (adds at most this much
             latency).
         name: Thread name.
+        start: Start the thread now (``False``: call :meth:`start`).
     """
 
     def __init__(self, writer: SnapshotWriter, *, queue_length: int = 256,
                  extras_length: int = 1024, poll_period_s: float = 0.002,
-                 name: str = "telemetry-handover") -> None:
+                 name: str = "telemetry-handover", start: bool = True) -> None:
         if queue_length < 1 or extras_length < 1:
             raise ValueError("queue_length, extras_length: must be >= 1")
         if not 0 < poll_period_s <= 1.0:
             raise ValueError(f"poll_period_s: must be in (0, 1] s, got {poll_period_s}")
         self.writer = writer
         self.poll_period_s = poll_period_s
+        # (put index, snapshot); (extras index, put index, event batch index or -1, snapshot)
         self._q: deque[tuple[int, TelemetrySnapshot]] = deque(maxlen=queue_length)
-        self._x: deque[tuple[int, int, TelemetrySnapshot]] = deque(maxlen=extras_length)
+        self._x: deque[tuple[int, int, int, TelemetrySnapshot]] = deque(maxlen=extras_length)
         self._n = 0  # snapshots put (loop thread)
         self._n_x = 0  # extras put (loop thread)
+        self._n_ev = 0  # event batches put (loop thread)
         self._last_rfp: Rfp | None = None
-        self._next_x = 0  # next extras sequence expected (handover thread)
+        self._next_x = 0  # next extras index expected (packing thread)
         self.extras_dropped = 0
         self.packed = 0
         self._through = 0  # snapshots 0 .. _through - 1 are in the ring (or were dropped)
+        self._lock = threading.Lock()  # one packer at a time (the thread, or close())
         self._stop = threading.Event()
         self._closed = False
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        if start:
+            self._thread.start()
+
+    def start(self) -> None:
+        """Start the packing thread (with ``start=False``)."""
         self._thread.start()
 
     def put(self, s: TelemetrySnapshot) -> None:
@@ -400,9 +413,13 @@ class HandoverThread:
         if s.events or (rfp is not None and rfp is not self._last_rfp):
             if rfp is not None:
                 self._last_rfp = rfp
+            ev = -1
+            if s.events:
+                ev = self._n_ev
+                self._n_ev = ev + 1
             k = self._n_x
             self._n_x = k + 1
-            self._x.append((k, n, s))
+            self._x.append((k, n, ev, s))
 
     @property
     def put_count(self) -> int:
@@ -416,25 +433,31 @@ class HandoverThread:
 
     def _drain(self) -> None:
         """Pack everything queued, each tick's extras right after its state item."""
-        q = self._q
-        while q:
-            n, s = q.popleft()
-            self._extras(before=n)  # of ticks whose state item was dropped
-            self.writer.write_state(s, n)
-            self.packed += 1
-            self._extras(before=n + 1)
-            self._through = n + 1
-            time.sleep(0)  # the interpreter lock back to the loop between snapshots
-        self._extras(before=None)
+        with self._lock:
+            q = self._q
+            while q:
+                n, s = q.popleft()
+                try:
+                    self._extras(before=n)  # of ticks whose state item was dropped
+                    self.writer.write_state(s, n)
+                    self.packed += 1
+                    self._extras(before=n + 1)
+                finally:
+                    self._through = n + 1
+                time.sleep(0)  # the interpreter lock back to the loop between snapshots
+            self._extras(before=None)
 
     def _extras(self, before: int | None) -> None:
-        x = self._x
+        x, w = self._x, self.writer
         while x and (before is None or x[0][1] < before):
-            k, n, s = x.popleft()
+            k, n, ev, s = x.popleft()
             if k > self._next_x:
                 self.extras_dropped += k - self._next_x
             self._next_x = k + 1
-            self.writer.write_extras(s, n)
+            events = w.rings.events
+            if ev > events.head:  # batches lost in this queue: a gap the consumer counts
+                events.skip(ev - events.head)
+            w.write_extras(s, n)
 
     def flush(self, timeout_s: float) -> bool:
         """Wait until what was put before this call is in the rings (or dropped).
@@ -452,25 +475,30 @@ class HandoverThread:
 
     def _run(self) -> None:
         while not self._stop.is_set():
-            try:
-                self._drain()
-            except Exception:  # never reached (the writer does not raise): keep going
-                log.exception("telemetry hand-over: packing failed")
+            self._drain_logged()
             self._stop.wait(self.poll_period_s)
+
+    def _drain_logged(self) -> None:
+        try:
+            self._drain()
+        except Exception:  # the writer does not raise; should anything else, go on
+            log.exception("telemetry hand-over: packing failed")
 
     def close(self, timeout_s: float = 5.0) -> bool:
         """Stop taking snapshots, pack what is queued, end the thread (idempotent).
 
         Returns:
-            Whether the thread ended within ``timeout_s`` [s] with the queue empty.
+            Whether the thread ended within ``timeout_s`` [s] (then everything put before
+            the call is in the rings).
         """
         self._closed = True
         self._stop.set()
-        self._thread.join(timeout_s)
-        if self._thread.is_alive():
-            return False
-        self._drain()
-        return not self._q and not self._x
+        if self._thread.ident is not None:
+            self._thread.join(timeout_s)
+            if self._thread.is_alive():
+                return False
+        self._drain_logged()
+        return True
 
 
 def _cut(text: str) -> str:

@@ -286,7 +286,8 @@ class RobotLink:
             return
         lp = self.link_process
         if lp is not None:
-            lp.publish(snapshot)  # copied into the ring: ``copy`` is moot
+            # the packing thread reads it up to a poll period later: copy if asked
+            lp.publish(snapshot.copy() if copy and lp.handover == "thread" else snapshot)
             return
         pub = self.publisher
         if pub is None:

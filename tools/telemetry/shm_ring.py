@@ -12,7 +12,8 @@ Memory layout (little endian)::
     slot k   (32-byte header + slot_bytes payload, 8-byte aligned)
              index u64 | nbytes u32 | tag u32 | crc32 u32 | 0 u32 | 0 u64 | payload...
 
-``head`` is the number of items written. Item ``n`` lives in slot ``n % n_slots``; its slot
+``head`` is the number of indices used: items written plus any the producer skipped
+(:meth:`ShmRing.skip`). Item ``n`` lives in slot ``n % n_slots``; its slot
 index field reads :data:`WRITING` while the producer fills it and ``n`` once it is complete.
 The consumer copies a slot and accepts it only when the index reads ``n`` before and after
 the copy and the CRC-32 of the copied payload, seeded with ``n``, matches: a slot being

@@ -92,8 +92,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    "(0: keep Python's 5000)")
     p.add_argument("--telemetry-isolation", choices=("process", "thread"), default="process",
                    help="where the Zenoh session, the telemetry publisher and the command "
-                   "queryable run: their own process fed by a shared-memory ring (default: "
-                   "they never hold the loop's interpreter lock), or threads of this process "
+                   "queryable run: their own process fed by shared-memory rings (default: "
+                   "no encoding and no Zenoh in this process), or threads of this process "
                    "(docs/telemetry.md)")
     p.add_argument("--telemetry-handover", choices=("thread", "direct"), default="thread",
                    help="with --telemetry-isolation process: the loop queues each snapshot "
@@ -101,9 +101,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    "into the shared-memory ring itself (no extra thread; 8 µs more per tick "
                    "warm, 20-30 µs in a running loop)")
     p.add_argument("--telemetry-priority", type=int, default=None,
-                   help="with --telemetry-isolation thread: SCHED_FIFO priority of the "
-                   "publisher thread (default with --realtime-setup: 75, between the loop's "
-                   "80 and the sim bank's 70; 0: normal scheduling)")
+                   help="SCHED_FIFO priority of the telemetry thread that takes the loop's "
+                   "interpreter lock: the packing thread (process isolation) or the "
+                   "publisher thread (thread isolation); default with --realtime-setup: 75, "
+                   "between the loop's 80 and the sim bank's 70; 0: normal scheduling")
     p.add_argument("--loop-cpu", type=int, default=None, metavar="CPU",
                    help="pin the control loop thread to this CPU and everything else this "
                    "process starts (sim bank, SUF worker, telemetry process, viewer, other "
@@ -359,9 +360,12 @@ def run(args: argparse.Namespace) -> int:
     log.info("robot %s from %s; %d joints; CAN %s", desc.name, desc.source, desc.n_joints,
              args.interface)
     stop = threading.Event()
+    def on_signal(signum: int, _frame: Any) -> None:
+        summary["exit_reason"] = f"signal {signal.Signals(signum).name}"
+        stop.set()
+
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda signum, _f: (stop.set(), summary.__setitem__(
-            "exit_reason", f"signal {signal.Signals(signum).name}")))
+        signal.signal(sig, on_signal)
     if args.loop_cpu is not None:  # what starts from here on inherits the other CPUs
         others = os.sched_getaffinity(0) - {args.loop_cpu}
         os.sched_setaffinity(0, others)
@@ -374,7 +378,7 @@ def run(args: argparse.Namespace) -> int:
     suf_worker: Any = None
     link: Any = None
     try:
-        cfg = TransportConfig(args.interface,  # type: ignore[arg-type]
+        cfg = TransportConfig(args.interface,
                               channel_prefix=(args.channel_prefix or
                                               (f"run{os.getpid()}-" if args.interface ==
                                                "virtual" else "")),
@@ -426,7 +430,7 @@ def run(args: argparse.Namespace) -> int:
                 def handler(command: str, cargs: dict[str, Any], operator: str
                             ) -> tuple[bool, str]:
                     log.info("operator %s: %s %s", operator, command, cargs)
-                    return trial.request(command, timeout_s=1.0)  # type: ignore[no-any-return]
+                    return trial.request(command, timeout_s=1.0)
             from tools.telemetry.publisher import PublisherConfig
             from tools.telemetry.schema import TOPICS, TopicPolicy
 

@@ -185,7 +185,7 @@ def publisher_config_to_json(cfg: PublisherConfig) -> dict[str, Any]:
     """The parts of a :class:`PublisherConfig` the child uses.
 
     The thread priority is not: the child has its own interpreter lock and runs under
-    normal scheduling.
+    normal scheduling (in the robot process it is the packing thread's).
     """
     return {"queue_length": cfg.queue_length, "event_queue_length": cfg.event_queue_length,
             "topics": {k: asdict(p) for k, p in cfg.topics.items()},
@@ -307,7 +307,7 @@ class LinkProcess:
             self._handover = HandoverThread(  # as long as the ring: it is the buffer
                 self.writer, queue_length=self.ring_sizes.state_slots,
                 extras_length=cfg.event_queue_length, poll_period_s=cfg.poll_period_s,
-                name=f"link-pack-{self.robot}")
+                name=f"link-pack-{self.robot}", thread_priority=cfg.thread_priority)
         ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         try:
             theirs.set_inheritable(True)
@@ -500,7 +500,8 @@ class LinkProcess:
         h = self._handover or self._spent_handover
         if h is not None:
             out["handover"] = {"put": h.put_count, "packed": h.packed, "queued": h.queued,
-                               "extras_dropped": h.extras_dropped}
+                               "extras_dropped": h.extras_dropped,
+                               "scheduling": h.scheduling}
         out["commands_handled"] = self.commands_handled
         return out
 

@@ -25,6 +25,7 @@ thread or, by default, on a :class:`HandoverThread` that the loop feeds with a
 from __future__ import annotations
 
 import logging
+import os
 import struct
 import threading
 import time
@@ -365,18 +366,29 @@ class HandoverThread:
         poll_period_s: How often the thread looks at the queue [s] (adds at most this much
             latency).
         name: Thread name.
+        thread_priority: Run the packing thread under SCHED_FIFO at this priority (1..99),
+            below the control loop's: it takes the loop's interpreter lock, and a thread of
+            normal priority preempted while it holds it keeps the loop waiting (the
+            priority ceiling of :class:`~tools.telemetry.publisher.PublisherConfig`);
+            ``None``: normal scheduling. Not permitted: logged, normal scheduling.
         start: Start the thread now (``False``: call :meth:`start`).
     """
 
     def __init__(self, writer: SnapshotWriter, *, queue_length: int = 256,
                  extras_length: int = 1024, poll_period_s: float = 0.002,
-                 name: str = "telemetry-handover", start: bool = True) -> None:
+                 name: str = "telemetry-handover", thread_priority: int | None = None,
+                 start: bool = True) -> None:
         if queue_length < 1 or extras_length < 1:
             raise ValueError("queue_length, extras_length: must be >= 1")
         if not 0 < poll_period_s <= 1.0:
             raise ValueError(f"poll_period_s: must be in (0, 1] s, got {poll_period_s}")
+        if thread_priority is not None and not 1 <= thread_priority <= 99:
+            raise ValueError(f"thread_priority: SCHED_FIFO priority 1..99, got "
+                             f"{thread_priority}")
         self.writer = writer
         self.poll_period_s = poll_period_s
+        self.thread_priority = thread_priority
+        self.scheduling = "normal"
         # (put index, snapshot); (extras index, put index, event batch index or -1, snapshot)
         self._q: deque[tuple[int, TelemetrySnapshot]] = deque(maxlen=queue_length)
         self._x: deque[tuple[int, int, int, TelemetrySnapshot]] = deque(maxlen=extras_length)
@@ -474,6 +486,14 @@ class HandoverThread:
         return True
 
     def _run(self) -> None:
+        prio = self.thread_priority
+        if prio is not None:
+            try:  # pid 0: this thread only (Linux)
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+                self.scheduling = f"SCHED_FIFO {prio}"
+            except (OSError, AttributeError) as exc:
+                self.scheduling = f"normal (SCHED_FIFO {prio} not permitted: {exc})"
+                log.warning("telemetry hand-over: %s", self.scheduling)
         while not self._stop.is_set():
             self._drain_logged()
             self._stop.wait(self.poll_period_s)

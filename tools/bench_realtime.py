@@ -70,7 +70,25 @@ def split_overruns(overrun_at_s: list[float], marks_s: list[float],
 
 CASES = {"none": [], "detached": ["--telemetry"], "viewer": ["--viewer"],
          "stalled": ["--stalled"]}
-"""Telemetry cases of ``--compare`` and the flags of each."""
+"""Telemetry cases of ``--compare`` and the flags of each.
+
+A case may name a hand-over too, ``viewer@direct`` or ``detached@thread``
+(run_robot's ``--telemetry-handover``), to compare the two in the same interleaved rounds.
+"""
+HANDOVERS = ("thread", "direct")
+
+
+def case_flags(case: str) -> list[str]:
+    """run_robot flags of a ``--compare`` case (``name`` or ``name@handover``).
+
+    Raises:
+        ValueError: an unknown name or hand-over.
+    """
+    name, _, handover = case.partition("@")
+    if name not in CASES or (handover and handover not in HANDOVERS):
+        raise ValueError(f"--compare case {case!r}: expected one of {', '.join(CASES)}, "
+                         f"optionally @{'/@'.join(HANDOVERS)}")
+    return CASES[name] + (["--telemetry-handover", handover] if handover else [])
 
 
 def compare_counts(case: list[tuple[int, int]], base: list[tuple[int, int]]) -> dict[str, Any]:
@@ -124,10 +142,12 @@ def _passed_on(args: argparse.Namespace) -> list[str]:
 def compare(args: argparse.Namespace) -> dict[str, Any]:
     """Run ``--compare`` cases interleaved for ``--rounds``; per-run figures and verdicts."""
     cases = [c.strip() for c in args.compare.split(",") if c.strip()]
-    unknown = [c for c in cases if c not in CASES]
-    if unknown or "none" not in cases:
-        raise SystemExit(f"--compare: cases from {', '.join(CASES)}, including none; got "
-                         f"{args.compare!r}")
+    try:
+        flags = {c: case_flags(c) for c in cases}
+    except ValueError as exc:
+        raise SystemExit(str(exc)) from None
+    if "none" not in cases:
+        raise SystemExit(f"--compare: the cases must include none; got {args.compare!r}")
     common = ["--duration", str(args.duration), "--rate", str(args.rate), "--suf-rate",
               str(args.suf_rate), "--trial", args.trial, "--probe", "--json"]
     if args.fifo:
@@ -137,7 +157,7 @@ def compare(args: argparse.Namespace) -> dict[str, Any]:
     for rnd in range(args.rounds):
         for c in cases:
             proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), *common,
-                                   *CASES[c]], cwd=REPO, capture_output=True, text=True,
+                                   *flags[c]], cwd=REPO, capture_output=True, text=True,
                                   timeout=args.duration * 6 + 300)
             lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
             if proc.returncode != 0 or not lines:
@@ -156,8 +176,16 @@ def compare(args: argparse.Namespace) -> dict[str, Any]:
     verdicts = {c: compare_counts(pairs[c], pairs["none"]) for c in cases if c != "none"}
     # The acceptance: a subscriber (viewer, stalled) must not change the loop's timing
     # against telemetry with nobody subscribed; "none" shows what telemetry itself costs.
-    vs_detached = ({c: compare_counts(pairs[c], pairs["detached"]) for c in cases
-                    if c not in ("none", "detached")} if "detached" in cases else {})
+    # (each against the detached case of its own hand-over)
+    vs_detached: dict[str, Any] = {}
+    for c in cases:
+        name, at, handover = c.partition("@")
+        ref = "detached" + at + handover
+        if name not in ("none", "detached") and ref in cases:
+            vs_detached[c] = compare_counts(pairs[c], pairs[ref])
+    # a case with a hand-over against the same case without one (run_robot's default)
+    vs_default_handover = {c: compare_counts(pairs[c], pairs[c.partition("@")[0]])
+                           for c in cases if "@" in c and c.partition("@")[0] in cases}
     return {"cases": cases, "rounds": args.rounds, "duration_s": args.duration,
             "isolation": args.telemetry_isolation or "process",
             "handover": args.telemetry_handover or "thread", "loop_cpu": args.loop_cpu,
@@ -167,8 +195,10 @@ def compare(args: argparse.Namespace) -> dict[str, Any]:
                 "late_over_period_fraction", 0.0) for r in rs] for c, rs in runs.items()},
             "viewer_state_received_missed": [
                 [(r.get("viewer") or {}).get("state_received"),
-                 (r.get("viewer") or {}).get("state_missed")] for r in runs.get("viewer", [])],
+                 (r.get("viewer") or {}).get("state_missed")]
+                for c, rs in runs.items() if c.startswith("viewer") for r in rs],
             "vs_none": verdicts, "vs_detached": vs_detached,
+            "vs_default_handover": vs_default_handover,
             "subscribers_equal_within_noise": (
                 all(v["verdict"] == "equal within noise" for v in vs_detached.values())
                 if vs_detached else None)}
@@ -382,9 +412,10 @@ def main(argv: list[str] | None = None) -> int:
         if not args.json:
             print(f"own overruns ({res['rounds']} rounds of {res['duration_s']:.0f} s, "
                   f"telemetry isolation {res['isolation']}):")
-            for base in ("none", "detached"):
-                for c, v in res[f"vs_{base}"].items():
-                    print(f"  {c:9s} vs {base:9s} {v['rate_percent']:.2f} % vs "
+            for key in ("vs_none", "vs_detached", "vs_default_handover"):
+                for c, v in res[key].items():
+                    base = key[3:]
+                    print(f"  {c:15s} vs {base:16s} {v['rate_percent']:.2f} % vs "
                           f"{v['base_percent']:.2f} %: diff {v['diff_percent']:+.2f} ± "
                           f"{2 * v['se_percent']:.2f} % (2 se) -> {v['verdict']}")
         print(json.dumps(res))

@@ -9,6 +9,8 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from tools.bench_realtime import MATCH_WINDOW_S, split_overruns
 from wbc.loop import ControlLoop
 
@@ -108,3 +110,14 @@ def test_compare_counts_uses_the_spread_between_runs_and_a_poisson_floor():
     assert compare_counts([(20, 24000)], [(10, 24000)])["verdict"] == "equal within noise"
     assert compare_counts([(60, 24000)], [(10, 24000)])["verdict"] == "higher"
     assert compare_counts([(0, 24000)], [(60, 24000)])["verdict"] == "lower"
+
+
+def test_compare_cases_name_a_handover_or_are_refused():
+    from tools.bench_realtime import case_flags
+
+    assert case_flags("none") == []
+    assert case_flags("viewer") == ["--viewer"]
+    assert case_flags("viewer@direct") == ["--viewer", "--telemetry-handover", "direct"]
+    for bad in ("viewers", "viewer@fast", "@direct"):
+        with pytest.raises(ValueError, match="--compare case"):
+            case_flags(bad)

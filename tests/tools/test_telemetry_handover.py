@@ -343,3 +343,23 @@ def test_event_batches_lost_in_the_handover_are_a_gap_the_consumer_counts(rings,
         assert h.extras_dropped == 4
     finally:
         assert h.close()
+
+
+def test_the_packing_thread_runs_under_the_priority_it_is_given(rings, anymal):
+    producer, _ = rings
+    w = SnapshotWriter(producer)
+    with pytest.raises(ValueError, match="thread_priority"):
+        HandoverThread(w, thread_priority=0, start=False)
+    h = HandoverThread(w, thread_priority=3)
+    try:
+        h.put(SyntheticTelemetry(anymal).snapshot(0))
+        assert h.flush(timeout_s=5.0)  # packed: the thread set its scheduling before
+        permitted = os.geteuid() == 0
+        assert h.scheduling == "SCHED_FIFO 3" if permitted else "not permitted" in h.scheduling
+    finally:
+        assert h.close()
+    h2 = HandoverThread(w)
+    try:
+        assert h2.scheduling == "normal"
+    finally:
+        assert h2.close()

@@ -25,7 +25,6 @@ thread or, by default, on a :class:`HandoverThread` that the loop feeds with a
 from __future__ import annotations
 
 import logging
-import os
 import struct
 import threading
 import time
@@ -36,6 +35,7 @@ from typing import Any
 import msgpack
 import numpy as np
 
+from tools.telemetry.sched import fifo_this_thread
 from tools.telemetry.schema import Rfp, SafetyEvent, SchemaError, TelemetrySnapshot
 from tools.telemetry.shm_ring import RingError, ShmRing
 
@@ -486,14 +486,7 @@ class HandoverThread:
         return True
 
     def _run(self) -> None:
-        prio = self.thread_priority
-        if prio is not None:
-            try:  # pid 0: this thread only (Linux)
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
-                self.scheduling = f"SCHED_FIFO {prio}"
-            except (OSError, AttributeError) as exc:
-                self.scheduling = f"normal (SCHED_FIFO {prio} not permitted: {exc})"
-                log.warning("telemetry hand-over: %s", self.scheduling)
+        self.scheduling = fifo_this_thread(self.thread_priority, "telemetry hand-over")
         while not self._stop.is_set():
             self._drain_logged()
             self._stop.wait(self.poll_period_s)

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 import threading
 import time
 from collections import deque
@@ -30,6 +29,7 @@ from typing import Any
 
 import zenoh
 
+from tools.telemetry.sched import fifo_this_thread
 from tools.telemetry.schema import (
     META_TOPIC,
     TOPICS,
@@ -291,14 +291,7 @@ class TelemetryPublisher:
     # ---------------------------------------------------------------- publishing thread
 
     def _run(self) -> None:
-        prio = self.config.thread_priority
-        if prio is not None:
-            try:  # pid 0: this thread only (Linux)
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
-                self.scheduling = f"SCHED_FIFO {prio}"
-            except (OSError, AttributeError) as exc:
-                self.scheduling = f"normal (SCHED_FIFO {prio} not permitted: {exc})"
-                log.warning("telemetry publisher: %s", self.scheduling)
+        self.scheduling = fifo_this_thread(self.config.thread_priority, "telemetry publisher")
         last_meta = time.monotonic()
         while not self._stop.is_set():
             self._wake.wait(self.config.poll_period_s)  # set only by stop()

@@ -168,6 +168,9 @@ def test_snapshot_from_loop_copies_checks_and_maps(anymal):
                            tau_cmd_Nm=np.ones(n), tau_meas_Nm=np.ones(n),
                            temperature_C=np.ones(n), events=[("loud", "x")])
     assert can_counters_from({"a": 1.0, "b": float("inf")}) == {"a": 1}
+    flat = can_counters_from({"tx": 2, "bus_recoveries": {"can0": 1}})
+    assert can_counters_from(flat) is flat  # flattened once, passed through after
+    assert can_counters_from(dict(flat)) == flat and can_counters_from(dict(flat)) is not flat
 
 
 def test_stage_times_from_a_wbc_stage_timer():

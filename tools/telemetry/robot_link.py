@@ -576,16 +576,27 @@ def snapshot_from_loop(
     )
 
 
-def can_counters_from(counters: Mapping[str, Any]) -> dict[str, int]:
+class CanCounts(dict[str, int]):
+    """CAN counters as :func:`can_counters_from` returns them: flat, and never mutated.
+
+    Snapshots may share one (run_robot's tap flattens every 10th tick and passes the same
+    counts in between): :func:`can_counters_from` hands it back as it is.
+    """
+
+
+def can_counters_from(counters: Mapping[str, Any]) -> CanCounts:
     """Flatten CAN counters to {name: int}: ints kept, arrays and per-bus dicts summed.
 
     ``driver.counters.as_dict()`` gives e.g. ``bus_recoveries: {bus: n}``; the ``can``
-    topic carries one integer per name (per-bus values become ``name/bus``).
+    topic carries one integer per name (per-bus values become ``name/bus``). A
+    :class:`CanCounts` is returned unchanged (flattening it again cost 2.6 µs per tick).
     """
-    out: dict[str, int] = {}
+    if type(counters) is CanCounts:
+        return counters
+    out = CanCounts()
     for name, val in counters.items():
-        if type(val) is int:  # the common case (and an already flat dict) first: the
-            out[str(name)] = val  # Mapping check below is an ABC check, slow per tick
+        if type(val) is int:  # the common case first: the Mapping check below is an
+            out[str(name)] = val  # ABC check, slow per tick
         elif isinstance(val, Mapping):
             for bus, x in val.items():
                 out[f"{name}/{bus}"] = int(x)
@@ -610,6 +621,7 @@ def stage_times_from(timer: Any, stages: Iterable[str] | None = None) -> dict[st
 
 __all__ = [
     "CONTACT_THRESHOLD_N",
+    "CanCounts",
     "RobotLink",
     "RobotLinkError",
     "can_counters_from",

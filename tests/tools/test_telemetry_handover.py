@@ -6,6 +6,7 @@ import os
 import subprocess
 import sys
 import textwrap
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -116,6 +117,31 @@ def rings():
     r.close()
 
 
+@dataclass
+class Pipe:
+    """The rings' two ends, a snapshot generator, a writer on one end and a reader on the other."""
+
+    producer: Rings
+    consumer: Rings
+    gen: SyntheticTelemetry
+    w: SnapshotWriter
+    r: SnapshotReader
+
+
+@pytest.fixture
+def pipe(rings, anymal):
+    producer, consumer = rings
+    return Pipe(producer, consumer, SyntheticTelemetry(anymal), SnapshotWriter(producer),
+                SnapshotReader(consumer))
+
+
+def _unpackable(gen, k):
+    """Snapshot ``k`` with a 2-D ``q``: a state item the writer cannot pack."""
+    s = gen.snapshot(k)
+    s.q = np.zeros((3, 3))
+    return s
+
+
 def _assert_same(a, b):
     for f in ("time_s", "tick", "phase", "deadline_misses", "contact_state", "can_counters",
               "stage_times_s", "bus_load", "suf_thresholds_N"):
@@ -131,10 +157,8 @@ def _assert_same(a, b):
         assert np.array_equal(a.task_errors[k], b.task_errors[k]), k
 
 
-def test_every_field_survives_the_hand_over(rings, anymal):
-    producer, consumer = rings
-    gen = SyntheticTelemetry(anymal)
-    w, r = SnapshotWriter(producer), SnapshotReader(consumer)
+def test_every_field_survives_the_hand_over(pipe):
+    gen, w, r = pipe.gen, pipe.w, pipe.r
     ticks = list(range(0, 40)) + list(range(395, 405))  # crosses an RFP revision
     for k in ticks:
         w.write(gen.snapshot(k))
@@ -153,10 +177,8 @@ def test_every_field_survives_the_hand_over(rings, anymal):
     assert w.written == len(ticks) and w.invalid == 0 and r.lost == 0 and r.malformed == 0
 
 
-def test_events_survive_when_state_items_are_lost(rings, anymal):
-    producer, consumer = rings
-    gen = SyntheticTelemetry(anymal)
-    w, r = SnapshotWriter(producer), SnapshotReader(consumer)
+def test_events_survive_when_state_items_are_lost(pipe):
+    gen, w, r = pipe.gen, pipe.w, pipe.r
     long_text = "z" * (MAX_EVENT_TEXT + 50)
     n = 200  # more than the 64 state slots, fewer event batches than the 16 event slots
     for k in range(n):
@@ -176,10 +198,8 @@ def test_events_survive_when_state_items_are_lost(rings, anymal):
     assert len(batches[0].events[1].text) < MAX_EVENT_TEXT + 10
 
 
-def test_a_new_layout_mid_stream_is_followed(rings, anymal):
-    producer, consumer = rings
-    gen = SyntheticTelemetry(anymal)
-    w, r = SnapshotWriter(producer), SnapshotReader(consumer)
+def test_a_new_layout_mid_stream_is_followed(pipe):
+    consumer, gen, w, r = pipe.consumer, pipe.gen, pipe.w, pipe.r
     a = gen.snapshot(10)
     b = gen.snapshot(11)
     b.task_errors = {**b.task_errors, "new_task": np.arange(4.0)}
@@ -195,12 +215,9 @@ def test_a_new_layout_mid_stream_is_followed(rings, anymal):
     assert consumer.layout.stats.read == 3
 
 
-def test_a_snapshot_that_cannot_be_packed_is_counted_not_raised(rings, anymal):
-    producer, consumer = rings
-    gen = SyntheticTelemetry(anymal)
-    w, r = SnapshotWriter(producer), SnapshotReader(consumer)
-    bad = gen.snapshot(1)
-    bad.q = np.zeros((3, 3))
+def test_a_snapshot_that_cannot_be_packed_is_counted_not_raised(pipe):
+    gen, w, r = pipe.gen, pipe.w, pipe.r
+    bad = _unpackable(gen, 1)
     w.write(bad)
     worse = gen.snapshot(2)
     worse.contact_forces_N = {"LF_FOOT": np.zeros(2)}  # wrong length for its layout slot
@@ -210,10 +227,8 @@ def test_a_snapshot_that_cannot_be_packed_is_counted_not_raised(rings, anymal):
     assert [s.tick for _, s in r.snapshots()] == [3]
 
 
-def test_an_rfp_is_sent_once_per_revision(rings, anymal):
-    producer, consumer = rings
-    gen = SyntheticTelemetry(anymal)
-    w, r = SnapshotWriter(producer), SnapshotReader(consumer)
+def test_an_rfp_is_sent_once_per_revision(pipe):
+    producer, gen, w, r = pipe.producer, pipe.gen, pipe.w, pipe.r
     mesh = Rfp(np.eye(3), np.array([[0, 1, 2]], dtype=np.int32), 5)
     for k in range(10):
         s = gen.snapshot(k)
@@ -240,12 +255,9 @@ def test_a_slot_whose_index_shows_before_its_payload_is_refused():
         reader.close()
 
 
-def test_events_are_handed_over_even_when_the_state_item_is_not(rings, anymal):
-    producer, consumer = rings
-    gen = SyntheticTelemetry(anymal)
-    w, r = SnapshotWriter(producer), SnapshotReader(consumer)
-    bad = gen.snapshot(1)
-    bad.q = np.zeros((3, 3))
+def test_events_are_handed_over_even_when_the_state_item_is_not(pipe):
+    gen, w, r = pipe.gen, pipe.w, pipe.r
+    bad = _unpackable(gen, 1)
     bad.events = [SafetyEvent("critical", "pushed over", "safety")]
     w.write(bad)
     huge = gen.snapshot(2)
@@ -258,10 +270,8 @@ def test_events_are_handed_over_even_when_the_state_item_is_not(rings, anymal):
     assert r.snapshots() == []
 
 
-def test_alternating_layouts_reuse_their_ids(rings, anymal):
-    producer, consumer = rings
-    gen = SyntheticTelemetry(anymal)
-    w, r = SnapshotWriter(producer), SnapshotReader(consumer)
+def test_alternating_layouts_reuse_their_ids(pipe):
+    gen, w, r = pipe.gen, pipe.w, pipe.r
     got = []
     for k in range(100):
         s = gen.snapshot(k)
@@ -274,10 +284,8 @@ def test_alternating_layouts_reuse_their_ids(rings, anymal):
     assert all(("swing" in s.task_errors) == (k % 2 == 1) for k, (_, s) in enumerate(got))
 
 
-def test_a_layout_written_between_the_readers_two_reads_is_found(rings, anymal):
-    producer, consumer = rings
-    gen = SyntheticTelemetry(anymal)
-    w, r = SnapshotWriter(producer), SnapshotReader(consumer)
+def test_a_layout_written_between_the_readers_two_reads_is_found(pipe):
+    gen, w, r = pipe.gen, pipe.w, pipe.r
     w.write(gen.snapshot(0))
     assert len(r.snapshots()) == 1
     orig, calls = r._read_layouts, []
@@ -325,10 +333,8 @@ def test_the_handover_thread_packs_in_order_and_counts_its_own_overflow(rings, a
     assert h.queued == 0 and h.put_count == 20
 
 
-def test_event_batches_lost_in_the_handover_are_a_gap_the_consumer_counts(rings, anymal):
-    producer, consumer = rings
-    gen = SyntheticTelemetry(anymal)
-    w, r = SnapshotWriter(producer), SnapshotReader(consumer)
+def test_event_batches_lost_in_the_handover_are_a_gap_the_consumer_counts(pipe):
+    consumer, gen, w, r = pipe.consumer, pipe.gen, pipe.w, pipe.r
     h = HandoverThread(w, queue_length=4, extras_length=2, start=False)
     try:
         for k in range(6):

@@ -294,11 +294,13 @@ class TelemetryTap:
             if tick % 10 == 0:
                 self._can_cache = self._can(self.driver.counters.as_dict())
                 self._load = self.driver.bus_load()
-            # the trial collected it this tick: polling the worker's queue again costs a
-            # system call and a lock per tick
-            suf = getattr(tr, "last_suf", None)
-            if suf is None and getattr(tr, "suf_worker", None) is not None:
-                suf = tr.suf_worker.latest()
+            # a trial that collects it each tick has it (None until the first sample):
+            # polling the worker's queue again costs a system call and a lock per tick
+            if hasattr(tr, "last_suf"):
+                suf = tr.last_suf
+            else:
+                worker = getattr(tr, "suf_worker", None)
+                suf = worker.latest() if worker is not None else None
             sup = getattr(tr, "supervisor", None)
             snap = self._snap(
                 tick=tick, time_s=t_s,

@@ -257,7 +257,7 @@ class TelemetryTap:
 
     def __init__(self, link: Any, trial: Any, driver: ActuatorDriver, desc: RobotDescription,
                  loop_ref: list[Any]) -> None:
-        from tools.telemetry.robot_link import can_counters_from, snapshot_from_loop
+        from deploy.telemetry.robot_link import can_counters_from, snapshot_from_loop
 
         self.link, self.trial, self.driver, self.desc = link, trial, driver, desc
         self.loop_ref = loop_ref
@@ -424,7 +424,7 @@ def run(args: argparse.Namespace) -> int:
             summary["realtime"] = setup_realtime(
                 gil_switch_interval_us=args.gil_switch_us if args.gil_switch_us > 0 else None)
         if args.rrd is not None or args.telemetry:
-            from tools.telemetry.robot_link import RobotLink
+            from deploy.telemetry.robot_link import RobotLink
 
             listen = args.listen or f"tcp/127.0.0.1:{_free_port()}"
             handler = None
@@ -433,8 +433,8 @@ def run(args: argparse.Namespace) -> int:
                             ) -> tuple[bool, str]:
                     log.info("operator %s: %s %s", operator, command, cargs)
                     return trial.request(command, timeout_s=1.0)
-            from tools.telemetry.publisher import PublisherConfig
-            from tools.telemetry.schema import TOPICS, TopicPolicy
+            from deploy.telemetry.publisher import PublisherConfig
+            from deploy.telemetry.schema import TOPICS, TopicPolicy
 
             topics = dict(TOPICS)
             if args.telemetry_rate_hz is not None:

@@ -264,8 +264,8 @@ def stalled_subscriber(endpoint: str, robot: str) -> int:
 
     sys.path.insert(0, str(REPO))
 
-    from tools.telemetry.schema import topic_key
-    from tools.telemetry.zenoh_config import load_config
+    from deploy.telemetry.schema import topic_key
+    from deploy.telemetry.zenoh_config import load_config
 
     got = threading.Event()
     # peer: retries the connection until the robot listens; it listens on a free port itself

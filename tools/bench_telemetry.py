@@ -10,8 +10,8 @@ loopback, with real Zenoh sessions, a real viewer process and real Rerun recordi
    a fake bus that returns a fixed state at once (allowed for this benchmark: it measures
    telemetry's impact on the loop, not the HAL), a handler that spins ``--work-us`` of CPU
    (stand-in for the whole-body controller), and ``after_tick`` that builds the snapshot with
-   :func:`~tools.telemetry.robot_link.snapshot_from_loop` and calls
-   :meth:`~tools.telemetry.robot_link.RobotLink.publish`. Scenarios, each ``--duration`` s:
+   :func:`~deploy.telemetry.robot_link.snapshot_from_loop` and calls
+   :meth:`~deploy.telemetry.robot_link.RobotLink.publish`. Scenarios, each ``--duration`` s:
 
    - ``no_telemetry``: ``after_tick`` does nothing (baseline);
    - ``detached``: publisher running, nobody subscribed;
@@ -161,7 +161,7 @@ class SnapshotPool:
     """Synthetic snapshots of one trial cycle, re-stamped by tick (built outside the loop)."""
 
     def __init__(self, desc: Any, rate_hz: float, n: int = 800) -> None:
-        from tools.telemetry.snapshot import SyntheticTelemetry
+        from tools.synthetic_telemetry import SyntheticTelemetry
 
         gen = SyntheticTelemetry(desc, rate_hz=rate_hz)
         self.snaps = [gen.snapshot(k) for k in range(n)]
@@ -169,7 +169,7 @@ class SnapshotPool:
     def build(self, tick: int, t_s: float, stage_times_s: Mapping[str, float],
               misses: int) -> Any:
         """Build tick ``tick``'s snapshot via :func:`snapshot_from_loop` (the integrator's path)."""
-        from tools.telemetry.robot_link import snapshot_from_loop
+        from deploy.telemetry.robot_link import snapshot_from_loop
 
         s = self.snaps[tick % len(self.snaps)]
         return snapshot_from_loop(
@@ -206,7 +206,7 @@ def fifo_scheduling(priority: int) -> Iterator[None]:
 def run_loop(desc: Any, pool: SnapshotPool, link: Any | None, rate_hz: float,
              duration_s: float, work_s: float, fifo_priority: int = 0) -> dict[str, Any]:
     """Run the loop once (``link=None``: no telemetry at all); raw per-tick figures."""
-    from tools.telemetry.robot_link import stage_times_from
+    from deploy.telemetry.robot_link import stage_times_from
     from wbc.loop import ControlLoop
 
     n_ticks = round(duration_s * rate_hz)
@@ -313,9 +313,9 @@ def _probe(args: argparse.Namespace) -> int:
     import rerun as rr
     import zenoh
 
+    from deploy.telemetry.schema import META_TOPIC
+    from deploy.telemetry.zenoh_config import load_config
     from hal.description import load_description
-    from tools.telemetry.schema import META_TOPIC
-    from tools.telemetry.zenoh_config import load_config
     from tools.viewer.receiver import TelemetryReceiver
     from tools.viewer.rerun_log import RerunTelemetryLogger
 
@@ -407,8 +407,8 @@ class Probe:
 def scenario(name: str, desc: Any, pool: SnapshotPool, args: argparse.Namespace,
              work: Path) -> dict[str, Any]:
     """Run one loop scenario (see the module docstring)."""
-    from tools.telemetry.robot_link import RobotLink
-    from tools.telemetry.zenoh_config import free_tcp_port, tcp_endpoint
+    from deploy.telemetry.robot_link import RobotLink
+    from deploy.telemetry.zenoh_config import free_tcp_port, tcp_endpoint
 
     work_s = args.work_us * 1e-6
     if name == "no_telemetry":
@@ -480,10 +480,10 @@ def latency_summary(runs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
 def throughput(desc: Any, pool: SnapshotPool, args: argparse.Namespace, work: Path,
                rate_per_s: float) -> dict[str, Any]:
     """Offer the probe ``--flood-n`` snapshots at ``rate_per_s``; what it logged, how fast."""
-    from tools.telemetry.packing import RingSizes
-    from tools.telemetry.publisher import PublisherConfig
-    from tools.telemetry.robot_link import RobotLink
-    from tools.telemetry.zenoh_config import free_tcp_port, tcp_endpoint
+    from deploy.telemetry.packing import RingSizes
+    from deploy.telemetry.publisher import PublisherConfig
+    from deploy.telemetry.robot_link import RobotLink
+    from deploy.telemetry.zenoh_config import free_tcp_port, tcp_endpoint
 
     n, nj = args.flood_n, desc.n_joints
     snaps = [pool.build(k, k / args.rate, {}, 0) for k in range(n)]

@@ -59,7 +59,7 @@ def test_operator_lowers_then_estops_the_robot(tmp_path: Path) -> None:
         # the loop thread (the main thread) alone is on CPU 0
         proc = psutil.Process(robot.pid)
         link = [c for c in proc.children(recursive=True)
-                if "tools.telemetry.link_process" in " ".join(c.cmdline())]
+                if "deploy.telemetry.link_process" in " ".join(c.cmdline())]
         assert len(link) == 1 and 0 not in link[0].cpu_affinity()
         assert os.sched_getaffinity(robot.pid) == {0}
         # refused: legs are freed only from ON_PRONGS

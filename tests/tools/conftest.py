@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from tools.telemetry.zenoh_config import free_tcp_port, load_config, tcp_endpoint
+from deploy.telemetry.zenoh_config import free_tcp_port, load_config, tcp_endpoint
 
 
 @pytest.fixture

@@ -14,12 +14,12 @@ import psutil
 import pytest
 import zenoh
 
+from deploy.telemetry.link_process import LinkProcess, LinkProcessError
+from deploy.telemetry.packing import RingSizes
+from deploy.telemetry.publisher import PublisherConfig
+from deploy.telemetry.zenoh_config import free_tcp_port, load_config, tcp_endpoint
 from tools.operator.client import send_command
-from tools.telemetry.link_process import LinkProcess, LinkProcessError
-from tools.telemetry.packing import RingSizes
-from tools.telemetry.publisher import PublisherConfig
-from tools.telemetry.snapshot import SyntheticTelemetry
-from tools.telemetry.zenoh_config import free_tcp_port, load_config, tcp_endpoint
+from tools.synthetic_telemetry import SyntheticTelemetry
 
 ROBOT = "anymal_b"
 REPO = Path(__file__).resolve().parents[2]
@@ -99,8 +99,8 @@ def test_the_telemetry_process_ends_when_the_robot_process_dies(tmp_path):
     code = textwrap.dedent(f"""
         import sys, time
         from pathlib import Path
-        from tools.telemetry.link_process import LinkProcess
-        from tools.telemetry.publisher import PublisherConfig
+        from deploy.telemetry.link_process import LinkProcess
+        from deploy.telemetry.publisher import PublisherConfig
         link = LinkProcess({ROBOT!r}, None, [{tcp_endpoint(free_tcp_port())!r}],
                            PublisherConfig(), None, log_dir=Path({str(tmp_path)!r}))
         link.start()

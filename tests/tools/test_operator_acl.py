@@ -11,12 +11,12 @@ from typing import ClassVar
 import pytest
 import zenoh
 
+from deploy.telemetry.command_server import CommandServer
+from deploy.telemetry.link_process import LinkProcess
+from deploy.telemetry.operator_protocol import CommandReply, command_key
+from deploy.telemetry.publisher import PublisherConfig
+from deploy.telemetry.zenoh_config import ZENOH_DIR, free_tcp_port, load_config, set_key
 from tools.operator.client import send_command
-from tools.operator.protocol import CommandReply, command_key
-from tools.operator.server import CommandServer
-from tools.telemetry.link_process import LinkProcess
-from tools.telemetry.publisher import PublisherConfig
-from tools.telemetry.zenoh_config import ZENOH_DIR, free_tcp_port, load_config, set_key
 
 ROBOT = "anymal_b"
 USERS = {"operator1": "pw-op1", "operator2": "pw-op2", "viewer": "pw-view"}

@@ -9,17 +9,17 @@ import psutil
 import pytest
 import zenoh
 
-from tools.operator.client import send_command
-from tools.telemetry.robot_link import (
+from deploy.telemetry.robot_link import (
     RobotLink,
     RobotLinkError,
     can_counters_from,
     snapshot_from_loop,
     stage_times_from,
 )
-from tools.telemetry.schema import SafetyEvent
-from tools.telemetry.snapshot import SyntheticTelemetry
-from tools.telemetry.zenoh_config import free_tcp_port, load_config, tcp_endpoint
+from deploy.telemetry.schema import SafetyEvent
+from deploy.telemetry.zenoh_config import free_tcp_port, load_config, tcp_endpoint
+from tools.operator.client import send_command
+from tools.synthetic_telemetry import SyntheticTelemetry
 
 ROBOT = "anymal_b"
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from tools.telemetry.packing import (
+from deploy.telemetry.packing import (
     MAX_EVENT_TEXT,
     HandoverThread,
     Rings,
@@ -19,9 +19,9 @@ from tools.telemetry.packing import (
     SnapshotReader,
     SnapshotWriter,
 )
-from tools.telemetry.schema import Rfp, SafetyEvent
-from tools.telemetry.shm_ring import HEADER_BYTES, SLOT_HEADER_BYTES, RingError, ShmRing
-from tools.telemetry.snapshot import SyntheticTelemetry
+from deploy.telemetry.schema import Rfp, SafetyEvent
+from deploy.telemetry.shm_ring import HEADER_BYTES, SLOT_HEADER_BYTES, RingError, ShmRing
+from tools.synthetic_telemetry import SyntheticTelemetry
 
 
 def _attach_copy(ring: ShmRing) -> ShmRing:
@@ -93,7 +93,7 @@ def test_ring_is_shared_with_a_child_process_by_descriptor():
         for k in range(3):
             ring.write(b"from parent %d" % k)
         code = textwrap.dedent(f"""
-            from tools.telemetry.shm_ring import ShmRing
+            from deploy.telemetry.shm_ring import ShmRing
             r = ShmRing.attach({ring.fd})
             r._next = 0
             print([d.decode() for _, _, d in r.read()])

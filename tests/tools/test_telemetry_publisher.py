@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import zenoh
 
-from tools.telemetry.publisher import PublisherConfig, TelemetryPublisher
-from tools.telemetry.schema import TOPICS, decode_message, topic_key
-from tools.telemetry.snapshot import SyntheticTelemetry
+from deploy.telemetry.publisher import PublisherConfig, TelemetryPublisher
+from deploy.telemetry.schema import TOPICS, decode_message, topic_key
+from tools.synthetic_telemetry import SyntheticTelemetry
 from tools.viewer.receiver import SequenceTracker, TelemetryReceiver
 
 ROBOT = "anymal_b"

@@ -6,7 +6,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from tools.telemetry.schema import (
+from deploy.telemetry.schema import (
     SCHEMA_VERSION,
     TOPICS,
     SchemaError,
@@ -15,7 +15,7 @@ from tools.telemetry.schema import (
     topic_fields,
     topic_key,
 )
-from tools.telemetry.snapshot import SyntheticTelemetry
+from tools.synthetic_telemetry import SyntheticTelemetry
 
 
 def _equal(a, b) -> bool:

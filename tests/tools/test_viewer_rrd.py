@@ -14,11 +14,11 @@ import numpy as np
 import psutil
 import pytest
 import zenoh
+from deploy.telemetry.demo import wait_for_subscriber
 
-from tools.telemetry.demo import wait_for_subscriber
-from tools.telemetry.publisher import PublisherConfig, TelemetryPublisher
-from tools.telemetry.snapshot import SyntheticTelemetry
-from tools.telemetry.zenoh_config import free_tcp_port, load_config, tcp_endpoint
+from deploy.telemetry.publisher import PublisherConfig, TelemetryPublisher
+from deploy.telemetry.zenoh_config import free_tcp_port, load_config, tcp_endpoint
+from tools.synthetic_telemetry import SyntheticTelemetry
 
 ROBOT = "anymal_b"
 REPO = Path(__file__).resolve().parents[2]

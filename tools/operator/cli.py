@@ -13,7 +13,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from tools.operator.protocol import COMMANDS
+from deploy.telemetry.operator_protocol import COMMANDS
 
 EXIT_ACCEPTED, EXIT_REFUSED, EXIT_NO_ANSWER, EXIT_USAGE = 0, 1, 2, 3
 
@@ -42,8 +42,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit code."""
     import zenoh
 
+    from deploy.telemetry.zenoh_config import ZenohConfigError, load_config
     from tools.operator.client import send_command
-    from tools.telemetry.zenoh_config import ZenohConfigError, load_config
 
     a = build_parser().parse_args(argv)
     args: dict[str, object] = {}

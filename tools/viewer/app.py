@@ -87,8 +87,8 @@ def run(args: argparse.Namespace, stop: threading.Event) -> dict[str, Any]:
     """Subscribe and log until ``stop`` is set or a stop condition holds; returns counters."""
     import rerun as rr
 
+    from deploy.telemetry.zenoh_config import load_config
     from hal.description import load_description
-    from tools.telemetry.zenoh_config import load_config
     from tools.viewer.rerun_log import RerunTelemetryLogger, blueprint
 
     password = None
@@ -144,7 +144,7 @@ def _loop(args: argparse.Namespace, stop: threading.Event, conf: Any, logger: An
           t0: float) -> dict[str, Any]:
     import zenoh
 
-    from tools.telemetry.schema import META_TOPIC
+    from deploy.telemetry.schema import META_TOPIC
     from tools.viewer.receiver import TelemetryReceiver
 
     last_data = t0

@@ -1,8 +1,8 @@
 """Record the synthetic trial into an .rrd through the real path (RobotLink -> Zenoh -> viewer).
 
 ``python -m tools.viewer.demo_recording OUT.rrd --seconds 4.5`` opens a
-:class:`~tools.telemetry.robot_link.RobotLink` on a free loopback port with a viewer child
-writing ``OUT.rrd``, publishes ``seconds`` of :class:`~tools.telemetry.snapshot.SyntheticTelemetry`
+:class:`~deploy.telemetry.robot_link.RobotLink` on a free loopback port with a viewer child
+writing ``OUT.rrd``, publishes ``seconds`` of :class:`~tools.synthetic_telemetry.SyntheticTelemetry`
 at a multiple of real time (``--speed``), stops the link (the viewer finishes the file) and
 prints the link's counters as one JSON line. 4.5 s ends in FREE_FRONT_LEGS, the front feet
 up, the weight on the hind feet and the prongs (docs/figures/viewer.png is a real run).
@@ -33,10 +33,10 @@ def record(rrd: Path, seconds: float = 4.5, *, robot: str = "anymal_b", rate_hz:
     Returns:
         :meth:`RobotLink.stats` after stop.
     """
+    from deploy.telemetry.robot_link import RobotLink
+    from deploy.telemetry.zenoh_config import free_tcp_port, tcp_endpoint
     from hal.description import load_description
-    from tools.telemetry.robot_link import RobotLink
-    from tools.telemetry.snapshot import SyntheticTelemetry
-    from tools.telemetry.zenoh_config import free_tcp_port, tcp_endpoint
+    from tools.synthetic_telemetry import SyntheticTelemetry
 
     desc = load_description(robot)
     gen = SyntheticTelemetry(desc, rate_hz=rate_hz)

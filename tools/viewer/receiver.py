@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import zenoh
 
-from tools.telemetry.schema import META_TOPIC, Message, SchemaError, decode_message, topic_key
+from deploy.telemetry.schema import META_TOPIC, Message, SchemaError, decode_message, topic_key
 
 log = logging.getLogger(__name__)
 

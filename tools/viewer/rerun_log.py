@@ -22,8 +22,8 @@ import pinocchio as pin
 import rerun as rr
 import rerun.blueprint as rrb
 
+from deploy.telemetry.schema import META_TOPIC, Message
 from hal.description import RobotDescription
-from tools.telemetry.schema import META_TOPIC, Message
 from tools.viewer.receiver import SequenceTracker
 from tools.viewer.robot_model import RobotModel
 

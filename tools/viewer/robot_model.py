@@ -13,8 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from deploy.telemetry.schema import FloatArray
 from hal.description import RobotDescription
-from tools.telemetry.schema import FloatArray
 
 
 @dataclass(frozen=True)

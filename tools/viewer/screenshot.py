@@ -152,7 +152,7 @@ def screenshot(rrd: Path, out: Path, *, width: int = 1600, height: int = 900,
         FileNotFoundError: Chromium or the rrd file is missing.
         ScreenshotError: a step failed (server, browser, DevTools, blank page).
     """
-    from tools.telemetry.zenoh_config import free_tcp_port
+    from deploy.telemetry.zenoh_config import free_tcp_port
     from tools.viewer.app import _wait_port
     from tools.viewer.rerun_env import prepare_rerun_environment, rerun_cli
 

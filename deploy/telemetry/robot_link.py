@@ -14,13 +14,13 @@
 
 :meth:`RobotLink.publish` is the only call of the control loop. By default (``isolation=
 "process"``) it writes the snapshot into a shared-memory ring read by the telemetry process
-(:mod:`tools.telemetry.link_process`), which owns the Zenoh session, the publisher and the
+(:mod:`deploy.telemetry.link_process`), which owns the Zenoh session, the publisher and the
 command queryable: no telemetry code holds the loop's interpreter lock. ``isolation="thread"``
 keeps the session, a publisher thread and the command server in this process (a deque append
-per tick, see :class:`~tools.telemetry.publisher.TelemetryPublisher`): simpler, for tools and
+per tick, see :class:`~deploy.telemetry.publisher.TelemetryPublisher`): simpler, for tools and
 tests without a control loop.
 
-:func:`snapshot_from_loop` builds a :class:`~tools.telemetry.schema.TelemetrySnapshot` from the
+:func:`snapshot_from_loop` builds a :class:`~deploy.telemetry.schema.TelemetrySnapshot` from the
 controller's own data with fresh float64 copies (so the snapshot can be handed over without
 another copy), and :func:`can_counters_from` / :func:`stage_times_from` flatten the driver's
 counters and the loop's stage timer.
@@ -48,11 +48,11 @@ import numpy as np
 import numpy.typing as npt
 import zenoh
 
-from tools.telemetry.link_process import HANDOVERS, LinkProcess, LinkProcessError
-from tools.telemetry.packing import RingSizes
-from tools.telemetry.publisher import PublisherConfig, TelemetryPublisher
-from tools.telemetry.schema import SEVERITIES, Rfp, SafetyEvent, TelemetrySnapshot, topic_key
-from tools.telemetry.zenoh_config import load_config
+from deploy.telemetry.link_process import HANDOVERS, LinkProcess, LinkProcessError
+from deploy.telemetry.packing import RingSizes
+from deploy.telemetry.publisher import PublisherConfig, TelemetryPublisher
+from deploy.telemetry.schema import SEVERITIES, Rfp, SafetyEvent, TelemetrySnapshot, topic_key
+from deploy.telemetry.zenoh_config import load_config
 
 log = logging.getLogger(__name__)
 
@@ -103,7 +103,7 @@ class RobotLink:
             telemetry process; ``"thread"``: in this process (see the module docstring).
         ring_sizes: Shared-memory ring slots (``isolation="process"``).
         handover: ``isolation="process"``: ``"thread"`` (default) or ``"direct"``, see
-            :class:`~tools.telemetry.link_process.LinkProcess`.
+            :class:`~deploy.telemetry.link_process.LinkProcess`.
     """
 
     def __init__(self, robot: str, zenoh_config_path: Path | None, listen: Sequence[str],
@@ -205,7 +205,7 @@ class RobotLink:
         self.publisher = TelemetryPublisher(self.session, self.robot, cfg)
         self.publisher.start()
         if self.command_handler is not None:
-            from tools.operator.server import CommandServer
+            from deploy.telemetry.command_server import CommandServer
 
             self.commands = CommandServer(self.session, self.robot, self.command_handler)
             self.commands.start()
@@ -530,7 +530,7 @@ def snapshot_from_loop(
     - ``suf_N``, ``suf_age_s``, ``suf_direction``, ``suf_thresholds_N``: the SUF worker's
       latest value [N], its age [s], worst direction (unit, world) and thresholds [N];
       ``None`` → NaN (no SUF yet).
-    - ``rfp``: :class:`~tools.telemetry.schema.Rfp` or ``(vertices_N, faces, revision)``;
+    - ``rfp``: :class:`~deploy.telemetry.schema.Rfp` or ``(vertices_N, faces, revision)``;
       increase the revision when recomputed (published on change only).
     - ``events``: :class:`SafetyEvent` or ``(severity, text[, source])`` raised this tick.
 

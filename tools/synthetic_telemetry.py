@@ -19,8 +19,8 @@ import math
 
 import numpy as np
 
+from deploy.telemetry.schema import FloatArray, Rfp, SafetyEvent, TelemetrySnapshot
 from hal.description import RobotDescription
-from tools.telemetry.schema import FloatArray, Rfp, SafetyEvent, TelemetrySnapshot
 
 GRAVITY_M_S2 = 9.81
 

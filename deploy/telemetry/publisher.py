@@ -8,7 +8,7 @@ the gaps without a lock on the loop's side.
 
 The publisher thread (``start()`` / ``stop()``; the entry point owns its lifetime) polls the
 queue every ``poll_period_s`` (the loop never signals it), applies each topic's decimation,
-encodes (:mod:`tools.telemetry.schema`) and puts on publishers declared once with
+encodes (:mod:`deploy.telemetry.schema`) and puts on publishers declared once with
 ``CongestionControl.DROP``: a slow or absent subscriber makes Zenoh drop, never wait. Safety
 events travel in their own bounded queue so that dropping state snapshots never drops an
 event. A ``meta`` message with the counters goes out every ``meta_period_s`` and at
@@ -29,8 +29,8 @@ from typing import Any
 
 import zenoh
 
-from tools.telemetry.sched import fifo_this_thread
-from tools.telemetry.schema import (
+from deploy.telemetry.sched import fifo_this_thread
+from deploy.telemetry.schema import (
     META_TOPIC,
     TOPICS,
     SafetyEvent,
@@ -61,7 +61,7 @@ class PublisherConfig:
         queue_length: Snapshots held between the loop and the publisher thread (≈ 0.64 s at
             400 Hz for 256).
         event_queue_length: Safety-event batches held (events are never decimated).
-        topics: Policy per topic (default :data:`~tools.telemetry.schema.TOPICS`).
+        topics: Policy per topic (default :data:`~deploy.telemetry.schema.TOPICS`).
         meta_period_s: Wall-clock period of the ``meta`` counters message [s].
         dims: ``(nq, nv, n_joints)`` to check each snapshot on the publisher thread (a bad
             snapshot is counted in ``invalid`` and skipped); ``None`` skips the check.
@@ -191,7 +191,7 @@ class TelemetryPublisher:
                 snapshot each tick and never mutates it afterwards (ownership passes here).
             index: The snapshot's index in the producer's count (0, 1, ...) when it comes
                 from another queue that may itself have lost some (the shared-memory ring of
-                :mod:`tools.telemetry.link_process`): gaps count as dropped. ``None``: the
+                :mod:`deploy.telemetry.link_process`): gaps count as dropped. ``None``: the
                 next index.
         """
         snap = snapshot.copy() if copy else snapshot

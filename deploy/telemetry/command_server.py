@@ -20,7 +20,12 @@ from typing import Any
 
 import zenoh
 
-from tools.operator.protocol import CommandError, CommandReply, CommandRequest, command_key
+from deploy.telemetry.operator_protocol import (
+    CommandError,
+    CommandReply,
+    CommandRequest,
+    command_key,
+)
 
 log = logging.getLogger(__name__)
 

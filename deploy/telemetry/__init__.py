@@ -1,14 +1,14 @@
 """Live telemetry: the per-tick snapshot, its wire schema, and the non-blocking publisher.
 
 The control loop builds a :class:`TelemetrySnapshot` each tick and hands it to its
-:class:`~tools.telemetry.robot_link.RobotLink`: by default into a shared-memory ring read by
-the telemetry process (:mod:`tools.telemetry.link_process`), whose
+:class:`~deploy.telemetry.robot_link.RobotLink`: by default into a shared-memory ring read by
+the telemetry process (:mod:`deploy.telemetry.link_process`), whose
 :class:`TelemetryPublisher` serialises and puts it on Zenoh under
 ``prong/<robot>/telemetry/<topic>``. See ``docs/telemetry.md`` for the wire schema.
 """
 
-from tools.telemetry.publisher import PublisherConfig, PublisherStats, TelemetryPublisher
-from tools.telemetry.schema import (
+from deploy.telemetry.publisher import PublisherConfig, PublisherStats, TelemetryPublisher
+from deploy.telemetry.schema import (
     SCHEMA_VERSION,
     TOPICS,
     Rfp,

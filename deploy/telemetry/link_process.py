@@ -8,15 +8,15 @@ cost the loop 0.1–0.8 % of its ticks. Here the robot process keeps only:
 
 - the loop thread's hand-over of each snapshot to a bounded queue (a ``deque.append``), and one
   thread that packs them into shared-memory ring slots
-  (:class:`~tools.telemetry.packing.HandoverThread`; no serialisation, no lock, no system
+  (:class:`~deploy.telemetry.packing.HandoverThread`; no serialisation, no lock, no system
   call; ``handover="direct"`` packs in the loop thread instead);
 - one thread blocked in ``recv`` on a socketpair, which wakes only for an operator command or
   a reply to the link's own requests.
 
-The child (``python -m tools.telemetry.link_process``, started by :class:`LinkProcess`) opens
+The child (``python -m deploy.telemetry.link_process``, started by :class:`LinkProcess`) opens
 the robot's Zenoh session (the same JSON5 file and listen endpoints, so TLS, usrpwd and ACL
-apply unchanged), reads the rings into a :class:`~tools.telemetry.publisher.TelemetryPublisher`
-and serves ``prong/<robot>/cmd/*`` with the :class:`~tools.operator.server.CommandServer`
+apply unchanged), reads the rings into a :class:`~deploy.telemetry.publisher.TelemetryPublisher`
+and serves ``prong/<robot>/cmd/*`` with the :class:`~deploy.telemetry.command_server.CommandServer`
 (parsing, rate limits, refusals). Each command is forwarded over the socketpair to the robot
 process, whose handler (phase logic, supervisor) decides, and the answer goes back as the reply.
 
@@ -60,15 +60,15 @@ from typing import Any
 
 import msgpack
 
-from tools.telemetry.packing import (
+from deploy.telemetry.packing import (
     HandoverThread,
     Rings,
     RingSizes,
     SnapshotReader,
     SnapshotWriter,
 )
-from tools.telemetry.publisher import PublisherConfig
-from tools.telemetry.schema import TelemetrySnapshot, TopicPolicy
+from deploy.telemetry.publisher import PublisherConfig
+from deploy.telemetry.schema import TelemetrySnapshot, TopicPolicy
 
 log = logging.getLogger(__name__)
 
@@ -218,7 +218,7 @@ class LinkProcess:
             must be thread-safe); ``None``: no queryable.
         ring_sizes: Slots of the shared-memory rings.
         handover: How :meth:`publish` hands a snapshot over: ``"thread"`` (default) queues
-            it for this object's packing thread (:class:`~tools.telemetry.packing.
+            it for this object's packing thread (:class:`~deploy.telemetry.packing.
             HandoverThread`: a ``deque.append`` in the loop thread); ``"direct"`` packs it
             into the ring in the calling thread (no other thread; ≈ 8 µs more per tick warm,
             20–30 µs in a running loop).
@@ -287,7 +287,7 @@ class LinkProcess:
                 "command_rate_per_s": self.command_rate_per_s,
                 "command_burst": self.command_burst,
                 "publisher": publisher_config_to_json(self.publisher_config)}
-        return [self.python, "-m", "tools.telemetry.link_process", "--ctl-fd", str(ctl_fd),
+        return [self.python, "-m", "deploy.telemetry.link_process", "--ctl-fd", str(ctl_fd),
                 "--ring-fds", ",".join(map(str, self.rings.fds)), "--spec", json.dumps(spec)]
 
     def start(self) -> None:
@@ -605,7 +605,7 @@ def _child_stats(publisher: Any, reader: SnapshotReader, commands: Any) -> dict[
 
 def serve(argv: Sequence[str] | None = None) -> int:
     """Entry point of the child (see the module docstring); returns the exit code."""
-    ap = argparse.ArgumentParser(prog="python -m tools.telemetry.link_process",
+    ap = argparse.ArgumentParser(prog="python -m deploy.telemetry.link_process",
                                  description="prong telemetry process (started by the robot)")
     ap.add_argument("--ctl-fd", type=int, required=True)
     ap.add_argument("--ring-fds", required=True)
@@ -630,11 +630,11 @@ def serve(argv: Sequence[str] | None = None) -> int:
 
     import zenoh
 
-    from tools.operator.server import CommandServer
-    from tools.telemetry.publisher import TelemetryPublisher
-    from tools.telemetry.robot_link import subscriber_matches
-    from tools.telemetry.schema import topic_key
-    from tools.telemetry.zenoh_config import ZenohConfigError, load_config
+    from deploy.telemetry.command_server import CommandServer
+    from deploy.telemetry.publisher import TelemetryPublisher
+    from deploy.telemetry.robot_link import subscriber_matches
+    from deploy.telemetry.schema import topic_key
+    from deploy.telemetry.zenoh_config import ZenohConfigError, load_config
 
     try:
         conf = load_config(spec.get("zenoh_config"), listen=spec.get("listen") or None)

@@ -3,10 +3,10 @@
 The loop thread must not serialise (msgpack of a whole snapshot costs more than the 50 µs
 enqueue budget) and must not share its interpreter lock with a publisher thread. So each
 snapshot goes as one flat float64 vector into a slot of a shared-memory ring
-(:mod:`tools.telemetry.shm_ring`), written by :class:`SnapshotWriter` either in the loop
+(:mod:`deploy.telemetry.shm_ring`), written by :class:`SnapshotWriter` either in the loop
 thread or, by default, on a :class:`HandoverThread` that the loop feeds with a
 ``deque.append``; the telemetry process turns it back into a
-:class:`~tools.telemetry.schema.TelemetrySnapshot`:
+:class:`~deploy.telemetry.schema.TelemetrySnapshot`:
 
 - **layout**: which names and lengths the vector holds (contacts, tasks, stages, CAN
   counters, buses, thresholds). It changes rarely; each new layout gets an id and travels as
@@ -35,9 +35,9 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from tools.telemetry.sched import fifo_this_thread
-from tools.telemetry.schema import Rfp, SafetyEvent, SchemaError, TelemetrySnapshot
-from tools.telemetry.shm_ring import RingError, ShmRing
+from deploy.telemetry.sched import fifo_this_thread
+from deploy.telemetry.schema import Rfp, SafetyEvent, SchemaError, TelemetrySnapshot
+from deploy.telemetry.shm_ring import RingError, ShmRing
 
 log = logging.getLogger(__name__)
 
@@ -369,7 +369,7 @@ class HandoverThread:
         thread_priority: Run the packing thread under SCHED_FIFO at this priority (1..99),
             below the control loop's: it takes the loop's interpreter lock, and a thread of
             normal priority preempted while it holds it keeps the loop waiting (the
-            priority ceiling of :class:`~tools.telemetry.publisher.PublisherConfig`);
+            priority ceiling of :class:`~deploy.telemetry.publisher.PublisherConfig`);
             ``None``: normal scheduling. Not permitted: logged, normal scheduling.
         start: Start the thread now (``False``: call :meth:`start`).
     """

@@ -1,9 +1,10 @@
 """Entry point of the robot process (``deploy/run_robot``): on the robot, or against the sim.
 
-It picks the CAN interface once, opens the buses, builds the driver, the controller and the
-loop, owns every thread and child process, and exits with a distinct code:
+It turns the command line into a :class:`deploy.runtime.RuntimeConfig`, runs a
+:class:`deploy.runtime.RobotRuntime`, prints a progress line about once a second and a one-line
+result, and exits with a distinct code (docs/exit_codes.md):
 
-    0  done (duration reached, or SIGINT/SIGTERM: actuators left in damping)
+    0  done (duration reached, trial finished, or SIGINT/SIGTERM: actuators left in damping)
     1  runtime fault (the safe path ran; see the summary's exit_reason)
     2  bad arguments or configuration
     3  hardware not available (SocketCAN interfaces missing or down, bus cannot open)
@@ -18,17 +19,13 @@ needs root). Without ``--sim`` the robot's SocketCAN buses are used.
 from __future__ import annotations
 
 import argparse
-import gc
 import json
 import logging
 import os
 import signal
 import subprocess
 import sys
-import tempfile
-import threading
 import time
-import uuid
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -37,37 +34,47 @@ REPO = Path(__file__).resolve().parent.parent
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-import can  # noqa: E402
-import numpy as np  # noqa: E402
-
-from hal.description import RobotDescription, load_description  # noqa: E402
-from hal.driver import ActuatorDriver  # noqa: E402
-from hal.errors import BusError, DescriptionError, HalError, HalTimeoutError  # noqa: E402
-from hal.transport import TransportConfig, close_buses, open_buses  # noqa: E402
-from hal.types import ImuSample, JointCommand, JointState  # noqa: E402
-from wbc.loop import ControlLoop, StageTimer, setup_realtime  # noqa: E402
+from deploy.runtime import (  # noqa: E402
+    RobotRuntime,
+    RuntimeConfig,
+    StartError,
+    TelemetryConfig,
+)
+from deploy.telemetry.zenoh_config import DEFAULT_ROBOT_ENDPOINT  # noqa: E402
+from deploy.tick import TickRecord  # noqa: E402
+from wbc.script import TRIALS  # noqa: E402
 
 log = logging.getLogger("run_robot")
 
 EXIT_OK, EXIT_FAULT, EXIT_CONFIG, EXIT_HARDWARE, EXIT_SIM = 0, 1, 2, 3, 4
+EXIT_OF_START_ERROR = {"config": EXIT_CONFIG, "hardware": EXIT_HARDWARE, "sim": EXIT_SIM}
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     """Command-line arguments."""
-    p = argparse.ArgumentParser(prog="deploy/run_robot", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="deploy/run_robot", description=__doc__.split("\n")[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--sim", action="store_true", help="run against the simulated bank")
     p.add_argument("--robot", default="anymal_b", help="description name or TOML path")
     p.add_argument("--interface", choices=("virtual", "udp_multicast", "socketcan"),
-                   default=None, help="CAN interface (default: virtual with --sim, else "
+                   default=None, help="CAN interface (None: virtual with --sim, else "
                    "socketcan)")
     p.add_argument("--channel-prefix", default="", help="socketcan: 'v' for vcan0..")
-    p.add_argument("--sim-mode", choices=("lockstep", "realtime"), default="lockstep")
-    p.add_argument("--trial", choices=("full", "stand", "prongs"), default="full",
+    p.add_argument("--sim-mode", choices=("lockstep", "realtime"), default="lockstep",
+                   help="lockstep: the bank advances when every command arrived "
+                   "(deterministic); realtime: wall-clock paced (needs the sim in its own "
+                   "process: --interface udp_multicast)")
+    p.add_argument("--start", choices=("default", "stand", "prongs"), default="default",
+                   help="sim start pose (default: the bank's; pd: stand)")
+    p.add_argument("--trial", choices=TRIALS, default="full",
                    help="wbc script: the full prong trial, stand only, or lower and stay")
     p.add_argument("--rate", type=float, default=400.0, help="control rate [Hz]")
-    p.add_argument("--duration", type=float, default=None, help="controller time [s]")
+    p.add_argument("--duration", type=float, default=None,
+                   help="controller time [s] (None: until the trial ends or a signal)")
     p.add_argument("--controller", choices=("pd", "wbc"), default="wbc",
                    help="pd: joint PD stand; wbc: the whole-body controller and its trial")
+    p.add_argument("--backend", choices=("daqp", "proxsuite"), default="daqp",
+                   help="HQP solver")
     p.add_argument("--scenario", type=Path, default=None, help="sim scenario TOML")
     p.add_argument("--suf-rate", type=float, default=20.0,
                    help="SUF worker rate [Hz] for the supervisor (0: off)")
@@ -78,38 +85,30 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--telemetry", action="store_true",
                    help="publish telemetry and serve operator commands over Zenoh")
     p.add_argument("--zenoh-config", type=Path, default=None,
-                   help="Zenoh JSON5 of the robot process (default deploy/zenoh/sim.json5)")
+                   help="Zenoh JSON5 of the robot process (None: deploy/zenoh/sim.json5)")
     p.add_argument("--listen", default=None,
-                   help="Zenoh listen endpoint (default: a free tcp/127.0.0.1 port)")
+                   help=f"Zenoh listen endpoint (None: {DEFAULT_ROBOT_ENDPOINT} with "
+                   "--telemetry, the viewer's default; a free tcp/127.0.0.1 port when only "
+                   "recording with --rrd)")
     p.add_argument("--realtime-setup", action="store_true",
                    help="try SCHED_FIFO, mlockall, a 0 µs CPU-latency request and a short GIL "
                    "switch interval (reported; docs/realtime.md)")
     p.add_argument("--telemetry-rate-hz", type=float, default=None,
                    help="publish the per-tick topics (state, timing) at most this often [Hz] "
-                   "(default: every tick)")
+                   "(None: every tick)")
     p.add_argument("--gil-switch-us", type=float, default=200.0,
                    help="with --realtime-setup: the interpreter's switch interval [µs] "
                    "(0: keep Python's 5000)")
-    p.add_argument("--telemetry-isolation", choices=("process", "thread"), default="process",
-                   help="where the Zenoh session, the telemetry publisher and the command "
-                   "queryable run: their own process fed by shared-memory rings (default: "
-                   "no encoding and no Zenoh in this process), or threads of this process "
-                   "(docs/telemetry.md)")
-    p.add_argument("--telemetry-handover", choices=("thread", "direct"), default="thread",
-                   help="with --telemetry-isolation process: the loop queues each snapshot "
-                   "for a packing thread (default: a deque append in the loop) or packs it "
-                   "into the shared-memory ring itself (no extra thread; 8 µs more per tick "
-                   "warm, 20-30 µs in a running loop)")
     p.add_argument("--telemetry-priority", type=int, default=None,
-                   help="SCHED_FIFO priority of the telemetry thread that takes the loop's "
-                   "interpreter lock: the packing thread (process isolation) or the "
-                   "publisher thread (thread isolation); default with --realtime-setup: 75, "
-                   "between the loop's 80 and the sim bank's 70; 0: normal scheduling")
+                   help="SCHED_FIFO priority of the telemetry packing thread, which takes the "
+                   "loop's interpreter lock (None: 75 with --realtime-setup, between the "
+                   "loop's 80 and the sim bank's 70, else 0; 0: normal scheduling)")
     p.add_argument("--loop-cpu", type=int, default=None, metavar="CPU",
                    help="pin the control loop thread to this CPU and everything else this "
                    "process starts (sim bank, SUF worker, telemetry process, viewer, other "
-                   "threads) to the other CPUs, so that their kernel work never runs on the "
-                   "loop's CPU (docs/realtime.md)")
+                   "threads) to the other CPUs (docs/realtime.md)")
+    p.add_argument("--progress", type=float, default=1.0,
+                   help="print a progress line every this many seconds of wall time (0: off)")
     p.add_argument("--in-netns", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("-v", "--verbose", action="store_true")
     args = p.parse_args(argv)
@@ -137,406 +136,117 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         args.interface = "virtual" if args.sim else "socketcan"
     if args.interface == "virtual" and not args.sim:
         p.error("--interface virtual needs --sim (nothing answers on an in-process bus)")
+    if args.sim and args.sim_mode == "realtime" and args.interface == "virtual":
+        p.error("--sim-mode realtime needs the sim bank in its own process: add "
+                "--interface udp_multicast (in-process, the bank and the loop share one "
+                "interpreter and the bank falls behind)")
     if args.duration is not None and args.duration <= 0:
         p.error("--duration must be > 0 s")
+    if args.rate <= 0:
+        p.error("--rate must be > 0 Hz")
     return args
 
 
-class SimProcess:
-    """The sim bank as a child process (``python -m hal.sim``), stopped on :meth:`stop`."""
-
-    def __init__(self, args: argparse.Namespace, workdir: Path) -> None:
-        self.ready = workdir / f"sim-ready-{uuid.uuid4().hex[:6]}"
-        self.summary_path = workdir / "sim-summary.json"
-        cmd = [sys.executable, "-m", "hal.sim", "--robot", str(args.robot),
-               "--interface", args.interface, "--channel-prefix", args.channel_prefix,
-               "--mode", args.sim_mode, "--rate", str(args.rate),
-               "--ready-file", str(self.ready), "--summary", str(self.summary_path),
-               "--exit-with-parent"]
-        if args.scenario is not None:
-            cmd += ["--scenario", str(args.scenario)]
-        self.proc = subprocess.Popen(cmd, cwd=REPO)
-
-    def wait_ready(self, timeout_s: float = 30.0) -> None:
-        """Wait for the bank's ready file [s]; raise if it exits or times out."""
-        deadline = time.monotonic() + timeout_s
-        while not self.ready.exists():
-            if self.proc.poll() is not None:
-                raise HalError(f"the sim bank exited with code {self.proc.returncode} before "
-                               "it was ready (see its log above)")
-            if time.monotonic() > deadline:
-                raise HalTimeoutError(f"the sim bank was not ready within {timeout_s:.0f} s")
-            time.sleep(0.02)
-
-    def stop(self, timeout_s: float = 10.0) -> dict[str, Any]:
-        """SIGTERM the bank, wait [s], and return its summary."""
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
-        try:
-            return dict(json.loads(self.summary_path.read_text()))
-        except (OSError, ValueError):
-            return {}
+def config_from_args(args: argparse.Namespace) -> RuntimeConfig:
+    """The runtime configuration of a command line."""
+    telemetry = None
+    if args.rrd is not None or args.telemetry:
+        listen = args.listen or (DEFAULT_ROBOT_ENDPOINT if args.telemetry else None)
+        telemetry = TelemetryConfig(listen=listen, zenoh_config=args.zenoh_config,
+                                    rrd=args.rrd, rate_hz=args.telemetry_rate_hz,
+                                    priority=args.telemetry_priority)
+    return RuntimeConfig(
+        robot=str(args.robot), sim=args.sim, interface=args.interface,
+        channel_prefix=args.channel_prefix, sim_mode=args.sim_mode, scenario=args.scenario,
+        start_pose=args.start, controller=args.controller, trial=args.trial,
+        backend=args.backend, rate_hz=args.rate, suf_rate_hz=args.suf_rate,
+        record_can=args.record, telemetry=telemetry, realtime_setup=args.realtime_setup,
+        gil_switch_us=args.gil_switch_us, loop_cpu=args.loop_cpu)
 
 
-class SimThread:
-    """The sim bank in a thread of this process, on virtual buses."""
+class Progress:
+    """Prints ``t = 12.0 / 45 s  ON_PRONGS  0.45x real time`` every ``every_s`` of wall time."""
 
-    def __init__(self, desc: RobotDescription, args: argparse.Namespace,
-                 buses: dict[str, can.BusABC]) -> None:
-        from hal.sim.__main__ import bank_config_from, load_scenario
-        from hal.sim.bank import SimBank
+    def __init__(self, duration_s: float | None, every_s: float) -> None:
+        self.duration_s = duration_s
+        self.every_s = every_s
+        self.t0 = time.perf_counter()
+        self.next = self.t0 + every_s
 
-        scenario = load_scenario(args.scenario)
-        ns = argparse.Namespace(mode=args.sim_mode, rate=args.rate, physics_dt=0.0005,
-                                lockstep_timeout=0.5, seed=0)
-        initial = None
-        if args.controller == "pd":
-            from wbc.model import build_model
-
-            rm = build_model(desc)
-            q = rm.stand_at_height(rm.standing_height_m())
-            initial = (float(q[2]) + 0.002, tuple(float(x) for x in q[7:]))
-        self.bank = SimBank(desc, buses, bank_config_from(ns, scenario, initial, desc))
-        self.errors: list[BaseException] = []
-        self.thread = threading.Thread(target=self._run, name="sim-bank", daemon=True)
-        self.thread.start()
-
-    def _run(self) -> None:
-        try:
-            self.bank.run()
-        except BaseException as exc:
-            self.errors.append(exc)
-            log.exception("sim bank thread failed")
-
-    def stop(self) -> dict[str, Any]:
-        """Stop the bank thread and return its summary."""
-        self.bank.stop_event.set()
-        self.thread.join(10)
-        return self.bank.summary()
+    def __call__(self, rec: TickRecord) -> None:
+        """Called with each tick's record."""
+        now = time.perf_counter()
+        if self.every_s <= 0 or now < self.next:
+            return
+        self.next = now + self.every_s
+        total = "" if self.duration_s is None else f" / {self.duration_s:g}"
+        rtf = rec.t_s / (now - self.t0) if now > self.t0 else 0.0
+        flag = "  SAFE PATH" if rec.safe_path else ""
+        print(f"run_robot: t = {rec.t_s:6.1f}{total} s  {rec.phase:<20s} "
+              f"{rtf:5.2f}x real time{flag}", file=sys.stderr, flush=True)
 
 
-class PdTrial:
-    """The ``--controller pd`` job: stand with joint PD and gravity feed-forward."""
-
-    def __init__(self, desc: RobotDescription) -> None:
-        from wbc.joint_pd import JointPdStand
-        from wbc.model import build_model
-
-        rm = build_model(desc)
-        q_ref = rm.stand_at_height(rm.standing_height_m())
-        self.ctrl = JointPdStand(rm, q_ref, list(rm.foot_contact_frame_ids))
-        self.phases: list[dict[str, Any]] = [{"phase": "STAND", "t_s": 0.0}]
-        self.max_tau_ratio = 0.0
-        self.tau_max = desc.tau_max_Nm
-
-    def __call__(self, tick: int, t_s: float, state: JointState, imu: ImuSample,
-                 timer: StageTimer) -> JointCommand:
-        """Command of one tick."""
-        t0 = time.perf_counter()
-        cmd = self.ctrl.command(state)
-        timer.record("control", time.perf_counter() - t0)
-        self.max_tau_ratio = max(self.max_tau_ratio,
-                                 float((abs(state.tau) / self.tau_max).max()))
-        return cmd
-
-    def summary(self) -> dict[str, Any]:
-        """What the trial did."""
-        return {"phases": self.phases, "max_abs_tau_ratio": self.max_tau_ratio}
-
-
-class TelemetryTap:
-    """Builds the tick's telemetry snapshot from the trial, driver and loop; publishes it.
-
-    Runs in the loop thread as ``after_tick``: a few array copies and a non-blocking enqueue.
-    """
-
-    def __init__(self, link: Any, trial: Any, driver: ActuatorDriver, desc: RobotDescription,
-                 loop_ref: list[Any]) -> None:
-        from deploy.telemetry.robot_link import can_counters_from, snapshot_from_loop
-
-        self.link, self.trial, self.driver, self.desc = link, trial, driver, desc
-        self.loop_ref = loop_ref
-        self._snap = snapshot_from_loop
-        self._can = can_counters_from
-        self._can_cache: dict[str, int] = {}
-        self._load: dict[str, float] = {}
-        self._n_phase_ev = 0
-        self._n_safety_ev = 0
-        self.errors = 0
-
-    def _events(self) -> list[tuple[str, str, str]]:
-        out: list[tuple[str, str, str]] = []
-        ph = getattr(self.trial, "phases", None)
-        if ph is not None and len(ph.events) != self._n_phase_ev:
-            new = ph.events[self._n_phase_ev:] if len(ph.events) > self._n_phase_ev else []
-            self._n_phase_ev = len(ph.events)
-            out += [("error" if e.kind == "fault" else "info", e.message, "wbc.phases")
-                    for e in new]
-        sup = getattr(self.trial, "supervisor", None)
-        if sup is not None and len(sup.events) != self._n_safety_ev:
-            new = sup.events[self._n_safety_ev:] if len(sup.events) > self._n_safety_ev else []
-            self._n_safety_ev = len(sup.events)
-            sev = {0: "info", 1: "warning", 2: "critical"}
-            out += [(sev[int(e.severity)], e.message, f"safety.{e.source}") for e in new]
-        return out
-
-    def __call__(self, tick: int, t_s: float, timer: StageTimer) -> None:
-        """Publish this tick's snapshot (never raises)."""
-        try:
-            tr, st = self.trial, self.driver.state
-            last = getattr(tr, "last", None)
-            loop = self.loop_ref[0]
-            if tick % 10 == 0:
-                self._can_cache = self._can(self.driver.counters.as_dict())
-                self._load = self.driver.bus_load()
-            # a trial that collects it each tick has it (None until the first sample):
-            # polling the worker's queue again costs a system call and a lock per tick
-            if hasattr(tr, "last_suf"):
-                suf = tr.last_suf
-            else:
-                worker = getattr(tr, "suf_worker", None)
-                suf = worker.latest() if worker is not None else None
-            sup = getattr(tr, "supervisor", None)
-            snap = self._snap(
-                tick=tick, time_s=t_s,
-                phase=tr.phases.phase.value if hasattr(tr, "phases") else "STAND",
-                q=getattr(tr, "last_q", np.zeros(7 + self.desc.n_joints)),
-                v=getattr(tr, "last_v", np.zeros(6 + self.desc.n_joints)),
-                tau_cmd_Nm=last.tau_Nm if last is not None else np.zeros(self.desc.n_joints),
-                tau_meas_Nm=st.tau, temperature_C=st.temperature_C,
-                contact_forces_N=last.forces_N if last is not None else None,
-                task_errors=last.task_errors if last is not None else None,
-                stage_times_s={s: timer.last(s) for s in timer.stages},
-                deadline_misses=loop.stats.overruns if loop is not None else 0,
-                can_counters=self._can_cache, bus_load=self._load,
-                suf_N=None if suf is None else suf.suf_N,
-                suf_age_s=np.inf if suf is None else suf.age_s(t_s),
-                suf_direction=None if suf is None else suf.direction,
-                suf_thresholds_N=None if sup is None else {
-                    "warn": sup.cfg.suf_warn_N, "lower": sup.cfg.suf_lower_N},
-                events=self._events())
-            self.link.publish(snap)
-        except Exception:  # telemetry must never stop the robot
-            self.errors += 1
-            if self.errors <= 3:
-                log.exception("telemetry snapshot failed (the loop goes on)")
-
-
-def _free_port() -> int:
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def build_trial(desc: RobotDescription, args: argparse.Namespace,
-                on_finish: Callable[[], None], suf_worker: Any = None) -> Any:
-    """The controller and trial for ``--controller``."""
-    if args.controller == "wbc":
-        from wbc.phases import Phase
-        from wbc.trial import ScriptStep, WbcTrial
-
-        script = {"full": None, "stand": (),
-                  "prongs": (ScriptStep(Phase.STAND, 2.0, "lower"),)}[args.trial]
-        return WbcTrial(desc, rate_hz=args.rate, script=script, on_finish=on_finish,
-                        suf_worker=suf_worker)
-    return PdTrial(desc)
+def result_line(summary: dict[str, Any], files: list[Path]) -> str:
+    """One line: phases reached, exit reason, min SUF, max |τ|/τ̄, deadline misses, files."""
+    phases = [p["phase"] for p in summary.get("phases", [])]
+    suf = summary.get("suf_min_N")
+    rtf = summary.get("real_time_factor")
+    parts = [f"exit: {summary.get('exit_reason')}",
+             f"phases: {' > '.join(phases) if phases else '-'}",
+             f"min SUF {suf:.1f} N" if isinstance(suf, float) else "min SUF -",
+             f"max |tau|/tau_max {summary.get('max_abs_tau_ratio', 0.0):.2f}",
+             f"deadline misses {summary.get('loop', {}).get('overruns', 0)}",
+             f"{rtf:.2f}x real time" if isinstance(rtf, float) else "",
+             ("files: " + ", ".join(str(f) for f in files)) if files else ""]
+    return "run_robot: " + "; ".join(p for p in parts if p)
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the robot process; returns the exit code."""
-    summary: dict[str, Any] = {"args": {k: str(v) for k, v in vars(args).items()},
-                               "exit_reason": "unknown"}
-    code = EXIT_OK
     try:
-        desc = load_description(args.robot)
-    except DescriptionError as exc:
+        rt = RobotRuntime(config_from_args(args))
+    except StartError as exc:
         print(f"run_robot: {exc}", file=sys.stderr)
-        return EXIT_CONFIG
-    log.info("robot %s from %s; %d joints; CAN %s", desc.name, desc.source, desc.n_joints,
-             args.interface)
-    stop = threading.Event()
+        return EXIT_OF_START_ERROR[exc.kind]
+    reason: list[str] = []
+
     def on_signal(signum: int, _frame: Any) -> None:
-        summary["exit_reason"] = f"signal {signal.Signals(signum).name}"
-        stop.set()
+        reason.append(f"signal {signal.Signals(signum).name}")
+        rt.request_stop()
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, on_signal)
-    if args.loop_cpu is not None:  # what starts from here on inherits the other CPUs
-        others = os.sched_getaffinity(0) - {args.loop_cpu}
-        os.sched_setaffinity(0, others)
-        summary["affinity"] = {"loop": [args.loop_cpu], "others": sorted(others)}
-    workdir = Path(tempfile.mkdtemp(prefix="prong-run-"))
-    sim_proc: SimProcess | None = None
-    sim_thread: SimThread | None = None
-    buses: dict[str, can.BusABC] = {}
-    driver: ActuatorDriver | None = None
-    suf_worker: Any = None
-    link: Any = None
+    log.info("robot %s from %s; %d joints; CAN %s", rt.desc.name, rt.desc.source,
+             rt.desc.n_joints, args.interface)
+    code = EXIT_OK
     try:
-        cfg = TransportConfig(args.interface,
-                              channel_prefix=(args.channel_prefix or
-                                              (f"run{os.getpid()}-" if args.interface ==
-                                               "virtual" else "")),
-                              fd=desc.can.fd)
-        try:
-            if args.sim and args.interface == "virtual":
-                sim_thread = SimThread(desc, args, open_buses(desc, cfg))
-            elif args.sim:
-                sim_proc = SimProcess(args, workdir)
-                if args.realtime_setup:  # the sim stands in for the actuators: real time too
-                    try:
-                        os.sched_setscheduler(sim_proc.proc.pid, os.SCHED_FIFO,
-                                              os.sched_param(70))
-                        summary["sim_realtime"] = "SCHED_FIFO 70"
-                    except OSError as exc:
-                        summary["sim_realtime"] = f"not permitted: {exc}"
-                sim_proc.wait_ready()
-            buses = open_buses(desc, cfg)
-        except BusError as exc:
-            print(f"run_robot: {exc}", file=sys.stderr)
-            summary["exit_reason"] = f"hardware: {exc}"
-            return EXIT_HARDWARE
-        except (HalError, ValueError) as exc:
-            print(f"run_robot: simulator: {exc}", file=sys.stderr)
-            summary["exit_reason"] = f"sim: {exc}"
-            return EXIT_SIM
-        logger = can.Logger(str(args.record)) if args.record else None
-        driver = ActuatorDriver(desc, buses, frame_logger=logger)
-        try:
-            if args.controller == "wbc" and args.suf_rate > 0:
-                from safety.suf_worker import SufProcessWorker
-
-                # its own process: the SUF never holds the control loop's interpreter lock
-                suf_worker = SufProcessWorker(str(args.robot), rate_hz=args.suf_rate)
-            trial = build_trial(desc, args, on_finish=stop.set, suf_worker=suf_worker)
-        except Exception as exc:  # a controller that cannot be built is a config problem
-            log.exception("cannot build the controller")
-            summary["exit_reason"] = f"config: {exc}"
-            return EXIT_CONFIG
-        if args.realtime_setup:
-            summary["realtime"] = setup_realtime(
-                gil_switch_interval_us=args.gil_switch_us if args.gil_switch_us > 0 else None)
-        if args.rrd is not None or args.telemetry:
-            from deploy.telemetry.robot_link import RobotLink
-
-            listen = args.listen or f"tcp/127.0.0.1:{_free_port()}"
-            handler = None
-            if hasattr(trial, "request"):
-                def handler(command: str, cargs: dict[str, Any], operator: str
-                            ) -> tuple[bool, str]:
-                    log.info("operator %s: %s %s", operator, command, cargs)
-                    return trial.request(command, timeout_s=1.0)
-            from deploy.telemetry.publisher import PublisherConfig
-            from deploy.telemetry.schema import TOPICS, TopicPolicy
-
-            topics = dict(TOPICS)
-            if args.telemetry_rate_hz is not None:
-                rate = TopicPolicy(rate_hz=float(args.telemetry_rate_hz))
-                topics.update(state=rate, timing=rate)
-            pub_cfg = PublisherConfig(topics=topics,
-                                      thread_priority=args.telemetry_priority or None)
-            link = RobotLink(desc.name, args.zenoh_config, [listen], handler, args.rrd,
-                             description=desc, description_name=str(args.robot),
-                             publisher_config=pub_cfg, isolation=args.telemetry_isolation,
-                             handover=args.telemetry_handover)
-            try:
-                link.start()
-            except Exception as exc:
-                print(f"run_robot: telemetry: {exc}", file=sys.stderr)
-                summary["exit_reason"] = f"config: telemetry: {exc}"
-                return EXIT_CONFIG
-            log.info("telemetry on %s%s", listen,
-                     f", recording to {args.rrd}" if args.rrd else "")
-        pacing = "bus" if args.sim and args.sim_mode == "lockstep" else "realtime"
-        loop_ref: list[Any] = [None]
-        tap = TelemetryTap(link, trial, driver, desc, loop_ref) if link is not None else None
-        loop = ControlLoop(driver, trial, args.rate, pacing=pacing,  # type: ignore[arg-type]
-                           receive_timeout_s=2.0 if pacing == "bus" else 0.0, after_tick=tap)
-        loop_ref[0] = loop
-        try:
-            state, imu = driver.receive(timeout_s=0.5)
-            if hasattr(trial, "warmup"):
-                trial.warmup(state, imu)
-            driver.enable(timeout_s=5.0)
-            if suf_worker is not None:
-                suf_worker.start()
-            log.info("actuators enabled; running %s", "until stopped" if args.duration is None
-                     else f"for {args.duration} s")
-            finished = getattr(trial, "finished", None)
-            gc.collect()
-            gc.freeze()  # long-lived objects out of the collector's way: no 10 ms pauses
-            if args.loop_cpu is not None:
-                os.sched_setaffinity(0, {args.loop_cpu})  # this (the loop's) thread only
-            loop.run(args.duration, stop)
-            if summary["exit_reason"] == "unknown":
-                summary["exit_reason"] = (
-                    "trial finished" if finished is not None and finished.is_set()
-                    else "duration reached" if args.duration is not None else "stopped")
-            if getattr(trial, "fault", None):
-                summary["exit_reason"] = f"fault: {trial.fault}"
-                code = EXIT_FAULT
-        except HalError as exc:
-            log.error("runtime fault: %s", exc)
-            summary["exit_reason"] = f"fault: {exc}"
+        rt.start()
+        if rt.listen is not None:
+            print(f"run_robot: telemetry and operator commands on {rt.listen} "
+                  f"(python -m tools.viewer --connect {rt.listen})", file=sys.stderr)
+        log.info("running %s", "until stopped" if args.duration is None
+                 else f"for {args.duration} s")
+        rt.run(args.duration, on_record=Progress(args.duration, args.progress))
+        if reason and not rt.faulted:
+            rt.exit_reason = reason[0]
+        if rt.faulted:
             code = EXIT_FAULT
-        except Exception as exc:
-            log.exception("unexpected error in the control loop")
-            summary["exit_reason"] = f"fault: {type(exc).__name__}: {exc}"
-            code = EXIT_FAULT
-        finally:
-            driver.send_stop()
-        summary.update(_loop_summary(loop, driver, trial))
+    except StartError as exc:
+        print(f"run_robot: {exc}", file=sys.stderr)
+        rt.exit_reason = f"{exc.kind}: {exc}"
+        code = EXIT_OF_START_ERROR[exc.kind]
+    except Exception as exc:
+        log.exception("unexpected error in the robot process")
+        rt.exit_reason = f"fault: {type(exc).__name__}: {exc}"
+        code = EXIT_FAULT
     finally:
-        if link is not None:
-            summary["telemetry"] = link.stop()
-        if suf_worker is not None:
-            suf_worker.stop()
-            summary["suf_worker"] = {
-                "computed": suf_worker.stats.computed, "errors": suf_worker.stats.errors,
-                "compute_ms_median": (float(np.median(suf_worker.stats.compute_ms))
-                                      if suf_worker.stats.compute_ms else None)}
-        if driver is not None:
-            driver.close()
-        sim_summary: dict[str, Any] = {}
-        if sim_thread is not None:
-            sim_summary = sim_thread.stop()
-            close_buses(sim_thread.bank.buses)
-        if sim_proc is not None:
-            sim_summary = sim_proc.stop()
-        close_buses(buses)
-        if sim_summary:
-            summary["sim"] = sim_summary
-        if args.summary is not None:
-            args.summary.parent.mkdir(parents=True, exist_ok=True)
-            args.summary.write_text(json.dumps(summary, indent=2, default=str))
-        log.info("exit: %s", summary["exit_reason"])
+        summary = rt.stop()
+    files = [f for f in (args.summary, args.rrd, args.record) if f is not None]
+    if args.summary is not None:
+        args.summary.parent.mkdir(parents=True, exist_ok=True)
+        args.summary.write_text(json.dumps(summary, indent=2, allow_nan=False))
+    print(result_line(summary, files), file=sys.stderr, flush=True)
     return code
-
-
-def _loop_summary(loop: ControlLoop, driver: ActuatorDriver, trial: Any) -> dict[str, Any]:
-    stats = loop.timer.stats()
-    out: dict[str, Any] = {
-        "ticks": loop.stats.ticks,
-        "controller_time_s": loop.t_s,
-        "rate_hz": loop.rate_hz,
-        "pacing": loop.pacing,
-        "tick_time_ms": stats["tick"],
-        "stage_time_ms": stats,
-        "loop": loop.stats.as_dict(),
-        "can": driver.counters.as_dict(),
-        "bus_load": driver.bus_load(),
-        "faulted_joints": driver.faulted_joints(),
-    }
-    if hasattr(trial, "summary"):
-        out.update(trial.summary())
-    return out
 
 
 def main(argv: list[str] | None = None) -> int:

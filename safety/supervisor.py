@@ -27,10 +27,14 @@ from enum import IntEnum
 import numpy as np
 import numpy.typing as npt
 
-from hal.types import ImuSample, JointState, StatusBits
+from hal.types import ImuSample, JointCommand, JointState, StatusBits
 from safety.suf_worker import SufSample
 
 FloatArray = npt.NDArray[np.float64]
+
+
+NOT_RESETTABLE = ("controller", "bus")
+"""Sources of latched faults that :meth:`Supervisor.reset` refuses to clear."""
 
 
 class Severity(IntEnum):
@@ -109,6 +113,8 @@ class Supervisor:
         self.latched: str | None = None
         self.estopped_by: str | None = None
         self.events: list[SafetyEvent] = []
+        self.n_events = 0
+        """Events raised since start (``events`` keeps only the last 512)."""
         self.lower_requests = 0
         self._margin_since: float | None = None
         self._warned: set[str] = set()
@@ -123,6 +129,9 @@ class Supervisor:
         """Clear a latched fault or e-stop (the caller re-enables the actuators)."""
         if self.latched is None:
             return False, "nothing latched"
+        if self.latched.split(":", 1)[0] in NOT_RESETTABLE:
+            return False, (f"{self.latched}: a control-path fault is not reset; restart the "
+                           "robot process")
         self._event(t_s, Severity.INFO, "reset", f"{who} reset: {self.latched}")
         self.latched = None
         self.estopped_by = None
@@ -134,6 +143,7 @@ class Supervisor:
         e = SafetyEvent(t, sev, source, msg)
         self.events.append(e)
         del self.events[:-512]
+        self.n_events += 1
         return e
 
     def _latch(self, t: float, source: str, msg: str) -> SafetyEvent:
@@ -147,20 +157,45 @@ class Supervisor:
         self._warned.add(key)
         return self._event(t, Severity.WARN, source, msg)
 
-    def check(self, t_s: float, state: JointState, imu: ImuSample, q_est: npt.ArrayLike,
-              tau_cmd_Nm: npt.ArrayLike | None, phase: str,
-              suf: SufSample | None = None) -> SafetyVerdict:
-        """Judge one tick; see the module docstring for what leads to what."""
-        cfg = self.cfg
+    def latch_fault(self, t_s: float, source: str, message: str) -> SafetyEvent:
+        """Latch a fault found outside the supervisor's own checks at ``t_s`` [s].
+
+        ``source`` ``controller`` (an estimator or controller error) or ``bus`` (a receive or
+        send failed): the control path's state is suspect after these, so :meth:`reset` does
+        not clear them and the robot process has to be restarted.
+        """
+        return self._latch(t_s, source, message)
+
+    def pre_check(self, t_s: float, state: JointState, imu: ImuSample,
+                  q_est: npt.ArrayLike) -> SafetyVerdict:
+        """Judge the live data before the controller runs.
+
+        Actuator faults and watchdogs, staleness, non-finite state, tilt, temperature, e-stop.
+
+        ``q_est`` is the live estimate of this tick (pinocchio free-flyer q, quaternion x y z
+        w); when the estimator failed, pass the IMU orientation in ``q_est[3:7]`` so that the
+        tilt is still judged.
+        """
         v = SafetyVerdict()
         if self.latched is None:
-            for e in self._faults(t_s, state, imu, np.asarray(q_est, dtype=float)):
-                v.events.append(e)
+            v.events.extend(self._faults(t_s, state, imu, np.asarray(q_est, dtype=float)))
+        if self.latched is not None:
+            v.damping = True
+            v.fault = self.latched
+        return v
+
+    def post_check(self, t_s: float, tau_cmd_Nm: npt.ArrayLike | None, phase: str,
+                   suf: SufSample | None = None) -> SafetyVerdict:
+        """Judge the controller's output: torque margin [N·m] and SUF [N] while standing.
+
+        Returns ``request = "lower"`` when the robot should lean on its prongs.
+        """
+        cfg = self.cfg
+        v = SafetyVerdict()
         if self.latched is not None:
             v.damping = True
             v.fault = self.latched
             return v
-        # torque margin while standing
         if tau_cmd_Nm is not None:
             ratio = float(np.max(np.abs(np.asarray(tau_cmd_Nm, dtype=float)) / self.tau_max))
             if ratio > cfg.torque_margin_lower:
@@ -173,7 +208,6 @@ class Supervisor:
                         f"{t_s - self._margin_since:.2f} s: lowering onto the prongs"))
             else:
                 self._margin_since = None
-        # SUF
         if suf is not None and math.isfinite(suf.suf_N):
             if suf.age_s(t_s) <= cfg.max_suf_age_s:
                 if suf.suf_N < cfg.suf_lower_N and phase == "STAND":
@@ -193,6 +227,22 @@ class Supervisor:
         if v.request is not None:
             self.lower_requests += 1
         return v
+
+    def check(self, t_s: float, state: JointState, imu: ImuSample, q_est: npt.ArrayLike,
+              tau_cmd_Nm: npt.ArrayLike | None, phase: str,
+              suf: SufSample | None = None) -> SafetyVerdict:
+        """:meth:`pre_check` then :meth:`post_check` in one call (one verdict)."""
+        v = self.pre_check(t_s, state, imu, q_est)
+        if v.damping:
+            return v
+        post = self.post_check(t_s, tau_cmd_Nm, phase, suf)
+        post.events[:0] = v.events
+        return post
+
+    @staticmethod
+    def safe_command(n_joints: int) -> JointCommand:
+        """The command of the safe path: every joint in damping."""
+        return JointCommand.damping(n_joints)
 
     def _faults(self, t: float, state: JointState, imu: ImuSample,
                 q: FloatArray) -> list[SafetyEvent]:

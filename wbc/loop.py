@@ -205,8 +205,69 @@ def setup_realtime(priority: int = 80, cpu: int | None = None,
     return report
 
 
+class FixedRateLoop:
+    """Call ``step(tick, t_s)`` at a fixed rate; count overruns in :attr:`stats`.
+
+    Args:
+        step: One whole tick (receive to send); ``t_s`` is controller time, tick · period [s].
+        rate_hz: Control rate [Hz]; the period must be a whole number of microseconds.
+        pacing: ``realtime`` (deadline schedule) or ``bus`` (the step's receive waits for the
+            lockstep sim; no sleeping).
+        clock: Monotonic clock [s].
+        stats: Where to count (shared with whoever reports the deadline misses).
+    """
+
+    def __init__(self, step: Callable[[int, float], object], rate_hz: float = 400.0, *,
+                 pacing: Pacing = "realtime", clock: Callable[[], float] = time.monotonic,
+                 stats: LoopStats | None = None) -> None:
+        period_us = 1e6 / rate_hz if rate_hz > 0 else math.nan
+        if not rate_hz > 0 or abs(period_us - round(period_us)) > 1e-6:
+            raise ValueError(f"rate {rate_hz} Hz: the period must be a whole number of µs")
+        self.step = step
+        self.rate_hz = rate_hz
+        self.period_s = round(period_us) * 1e-6
+        self.pacing = pacing
+        self.clock = clock
+        self.stats = stats if stats is not None else LoopStats()
+        self.tick = 0
+
+    @property
+    def t_s(self) -> float:
+        """Controller time of the current tick [s] (tick · period)."""
+        return self.tick * self.period_s
+
+    def run(self, duration_s: float | None = None, stop: threading.Event | None = None) -> None:
+        """Run until ``duration_s`` of controller time or until ``stop`` is set."""
+        stop = stop or threading.Event()
+        n_ticks = None if duration_s is None else round(duration_s / self.period_s)
+        next_deadline = self.clock() + self.period_s
+        stats, clock, step = self.stats, self.clock, self.step
+        while not stop.is_set() and (n_ticks is None or self.tick < n_ticks):
+            step(self.tick, self.t_s)
+            end = clock()
+            self.tick += 1
+            stats.ticks += 1
+            if self.pacing == "realtime":
+                slack = next_deadline - end
+                stats.min_slack_s = min(stats.min_slack_s, slack)
+                if slack < 0.0:
+                    stats.overruns += 1
+                    if len(stats.overrun_at_s) < MAX_OVERRUN_TIMES:
+                        stats.overrun_at_s.append(end)
+                    behind = int(-slack // self.period_s)
+                    if behind:
+                        stats.skipped += behind
+                        next_deadline += behind * self.period_s
+                else:
+                    sleep_until(next_deadline, clock)
+                next_deadline += self.period_s
+
+
 class ControlLoop:
-    """Run ``handler`` at a fixed rate over ``bus``.
+    """Run ``handler`` at a fixed rate over ``bus``: receive -> handler -> send -> after_tick.
+
+    For loops whose tick is a handler between a bus's receive and send (tests, tools); the
+    robot process's staged tick is :class:`deploy.tick.RobotTick` on a :class:`FixedRateLoop`.
 
     Args:
         bus: The HAL driver (receive / send).
@@ -224,66 +285,50 @@ class ControlLoop:
                  pacing: Pacing = "realtime", receive_timeout_s: float | None = None,
                  clock: Callable[[], float] = time.monotonic,
                  after_tick: Callable[[int, float, StageTimer], None] | None = None) -> None:
-        period_us = 1e6 / rate_hz
-        if abs(period_us - round(period_us)) > 1e-6 or rate_hz <= 0:
-            raise ValueError(f"rate {rate_hz} Hz: the period must be a whole number of µs")
+        self._loop = FixedRateLoop(self._step, rate_hz, pacing=pacing, clock=clock)
         self.bus = bus
         self.handler = handler
         self.rate_hz = rate_hz
-        self.period_s = round(period_us) * 1e-6
+        self.period_s = self._loop.period_s
         self.pacing = pacing
         self.receive_timeout_s = (receive_timeout_s if receive_timeout_s is not None
                                   else (1.0 if pacing == "bus" else 0.0))
         self.clock = clock
         self.after_tick = after_tick
         self.timer = StageTimer()
-        self.stats = LoopStats()
-        self.tick = 0
+        self.stats = self._loop.stats
+
+    @property
+    def tick(self) -> int:
+        """Index of the current tick."""
+        return self._loop.tick
 
     @property
     def t_s(self) -> float:
         """Controller time of the current tick [s] (tick · period)."""
-        return self.tick * self.period_s
+        return self._loop.t_s
+
+    def _step(self, tick: int, t_s: float) -> None:
+        timer, clock = self.timer, self.clock
+        start = clock()
+        state, imu = self.bus.receive(self.receive_timeout_s)
+        t1 = clock()
+        timer.record("receive", t1 - start)
+        cmd = self.handler(tick, t_s, state, imu, timer)
+        t2 = clock()
+        self.bus.send(cmd)
+        t3 = clock()
+        timer.record("send", t3 - t2)
+        if self.after_tick is not None:
+            self.after_tick(tick, t_s, timer)
+        end = clock()
+        timer.record("publish", end - t3)
+        timer.record("tick", end - start)
+        timer.end_tick()
 
     def run(self, duration_s: float | None = None, stop: threading.Event | None = None) -> None:
         """Run until ``duration_s`` of controller time or until ``stop`` is set."""
-        stop = stop or threading.Event()
-        n_ticks = None if duration_s is None else round(duration_s / self.period_s)
-        t0 = self.clock()
-        next_deadline = t0 + self.period_s
-        timer, stats, clock = self.timer, self.stats, self.clock
-        while not stop.is_set() and (n_ticks is None or self.tick < n_ticks):
-            start = clock()
-            state, imu = self.bus.receive(self.receive_timeout_s)
-            t1 = clock()
-            timer.record("receive", t1 - start)
-            cmd = self.handler(self.tick, self.t_s, state, imu, timer)
-            t2 = clock()
-            self.bus.send(cmd)
-            t3 = clock()
-            timer.record("send", t3 - t2)
-            if self.after_tick is not None:
-                self.after_tick(self.tick, self.t_s, timer)
-            end = clock()
-            timer.record("publish", end - t3)
-            timer.record("tick", end - start)
-            timer.end_tick()
-            self.tick += 1
-            stats.ticks += 1
-            if self.pacing == "realtime":
-                slack = next_deadline - end
-                stats.min_slack_s = min(stats.min_slack_s, slack)
-                if slack < 0.0:
-                    stats.overruns += 1
-                    if len(stats.overrun_at_s) < MAX_OVERRUN_TIMES:
-                        stats.overrun_at_s.append(end)
-                    behind = int(-slack // self.period_s)
-                    if behind:
-                        stats.skipped += behind
-                        next_deadline += behind * self.period_s
-                else:
-                    sleep_until(next_deadline, clock)
-                next_deadline += self.period_s
+        self._loop.run(duration_s, stop)
 
 
 def sleep_until(deadline: float, clock: Callable[[], float] = time.monotonic) -> None:

@@ -48,7 +48,17 @@ class Phase(StrEnum):
     RISE = "RISE"
 
 
-REQUESTS = ("lower", "free-front-legs", "lean-lift-left", "place-feet", "rise")
+class Request(StrEnum):
+    """Transitions the phase logic accepts (from the operator, the script or the supervisor)."""
+
+    LOWER = "lower"
+    FREE_FRONT_LEGS = "free-front-legs"
+    LEAN_LIFT_LEFT = "lean-lift-left"
+    PLACE_FEET = "place-feet"
+    RISE = "rise"
+
+
+REQUESTS = tuple(r.value for r in Request)
 
 
 @dataclass(frozen=True)
@@ -164,6 +174,8 @@ class PhaseManager:
         self.phase_since = 0.0
         self.history: list[tuple[str, float]] = [(Phase.STAND.value, 0.0)]
         self.events: list[PhaseEvent] = []
+        self.n_events = 0
+        """Events recorded since start (``events`` keeps only the last 256)."""
         self.contacts: list[str] = list(self.feet)
         self.ramps: dict[str, ForceRamp] = {}
         self.releasing: set[str] = set()
@@ -185,16 +197,18 @@ class PhaseManager:
         """A foot's next swing segment (the descent after moving back over its footprint)."""
 
     # ------------------------------------------------------------------ helpers
-    def _event(self, t: float, kind: str, msg: str) -> None:
+    def note(self, t: float, kind: str, msg: str) -> None:
+        """Record an event at controller time ``t`` [s] (the last 256 are kept)."""
         self.events.append(PhaseEvent(t, kind, msg))
         del self.events[:-256]
+        self.n_events += 1
 
     def _enter(self, phase: Phase, t: float) -> None:
         if phase is not self.phase:
             self.phase = phase
             self.phase_since = t
             self.history.append((phase.value, t))
-            self._event(t, "phase", f"-> {phase.value}")
+            self.note(t, "phase", f"-> {phase.value}")
 
     def _frame_pos(self, q: FloatArray, name: str) -> FloatArray:
         fid = self.rm.contact_frame_ids([name])[0]
@@ -231,7 +245,7 @@ class PhaseManager:
             self.releasing.discard(n)
             self.ramps.pop(n, None)
             self._after_release.pop(n, None)
-            self._event(t, "warning", f"release of {n} stopped: the other contacts cannot "
+            self.note(t, "warning", f"release of {n} stopped: the other contacts cannot "
                         "carry its load within the friction and torque limits; it stays in "
                         "contact")
         if stopped and self.phase is Phase.RISE and any(p in stopped for p in self.prongs):
@@ -244,7 +258,7 @@ class PhaseManager:
         Requests: ``lower``, ``free-front-legs``, ``lean-lift-left``, ``place-feet``, ``rise``.
         """
         ok, reason = self._check(what)
-        self._event(t, "request", f"{what}: {'accepted' if ok else 'refused'} ({reason})")
+        self.note(t, "request", f"{what}: {'accepted' if ok else 'refused'} ({reason})")
         if not ok:
             return False, reason
         cfg = self.cfg
@@ -376,10 +390,10 @@ class PhaseManager:
                 for pr in self.prongs:
                     self._make(pr, t)
                 self.base_plan = None
-                self._event(t, "contact", "both prongs touched down "
+                self.note(t, "contact", "both prongs touched down "
                             f"(clearance {[round(c * 1e3, 1) for c in clear]} mm)")
             elif self.base_plan is None and t - self.phase_since > cfg.lower_duration_s + 2.0:
-                self._event(t, "warning", "prong contact not detected after lowering")
+                self.note(t, "warning", "prong contact not detected after lowering")
                 self.phase_since = t
         # contact ramps
         for name, ramp in list(self.ramps.items()):
@@ -448,11 +462,11 @@ class PhaseManager:
                 top[0] += cfg.front_reach_m
             self.swing[name] = MinJerk(p0, top, t, cfg.lift_duration_s)
             self.swing_hold[name] = top
-            self._event(t, "contact", f"{name} released and lifting")
+            self.note(t, "contact", f"{name} released and lifting")
         elif then == "rise" and all(p not in self.contacts for p in self.prongs):
             p0 = self.base_ref.copy()
             p0[2] = float(q[2])
             target = p0.copy()
             target[2] = self.stand_height
             self.base_plan = MinJerk(p0, target, t, cfg.rise_duration_s)
-            self._event(t, "contact", "prongs released; rising")
+            self.note(t, "contact", "prongs released; rising")

@@ -13,13 +13,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from hal.driver import ActuatorDriver
+from deploy.runtime import RobotRuntime, RuntimeConfig
 from hal.sim.bank import BankConfig, PushProfile, SimBank
-from hal.types import JointCommand
-from tests.integration.helpers import sim_bank_thread
-from wbc.loop import ControlLoop
-from wbc.phases import Phase
-from wbc.trial import ScriptStep, WbcTrial
+from wbc.phases import Phase, Request
+from wbc.script import ScriptStep
 
 RATE_HZ = 400.0
 KNEES = ("LF_KFE", "LH_KFE", "RF_KFE", "RH_KFE")
@@ -27,45 +24,57 @@ KNEES = ("LF_KFE", "LH_KFE", "RF_KFE", "RH_KFE")
 
 @dataclass
 class Run:
-    trial: WbcTrial
+    rt: RobotRuntime
     bank: SimBank
-    loop: ControlLoop
+    summary: dict[str, Any]
     rows: list[dict[str, Any]] = field(default_factory=list)
 
 
+def _truth(bank: SimBank, knees: list[int]) -> Any:
+    feet = bank.index.foot_contact_site_ids
+
+    def read(tick: int, t: float) -> dict[str, Any]:
+        return {
+            "t": t, "q": bank.q_pin(),
+            "feet_z": {f: float(bank.data.site_xpos[s][2]) for f, s in feet.items()},
+            "feet_xy": {f: bank.data.site_xpos[s][:2].copy() for f, s in feet.items()},
+            "knee_tau": np.abs(bank.actuators.tau_measured[knees]).max(),
+            "push": float(np.linalg.norm(bank.push_force_N())),
+        }
+    return read
+
+
 def run_trial(desc: Any, seconds: float, script: tuple[ScriptStep, ...] | None,
-              push: PushProfile | None = None) -> Run:
-    trial = WbcTrial(desc, RATE_HZ, script=script)
+              push: PushProfile | None = None, *, estop_at_s: float | None = None) -> Run:
+    """The robot runtime over the in-process sim bank (lockstep), ground truth per tick."""
+    cfg = RuntimeConfig(robot=str(desc.source), script=script, bank=BankConfig(push=push),
+                        rate_hz=RATE_HZ, suf_rate_hz=0.0, silence_timeout_s=1.0)
+    rt = RobotRuntime(cfg, desc)
     knees = [desc.joint_index(j) for j in KNEES]
-    with sim_bank_thread(desc, BankConfig(push=push)) as sim:
-        bank = sim.bank
-        drv = ActuatorDriver(desc, sim.driver_buses, silence_timeout_s=1.0)
-        rows: list[dict[str, Any]] = []
-        feet = bank.index.foot_contact_site_ids
+    rows: list[dict[str, Any]] = []
 
-        def handler(tick: int, t: float, st: Any, imu: Any, timer: Any) -> JointCommand:
-            cmd = trial(tick, t, st, imu, timer)
-            rows.append({
-                "t": t, "phase": trial.phases.phase.value, "q": bank.q_pin(),
-                "feet_z": {f: float(bank.data.site_xpos[s][2]) for f, s in feet.items()},
-                "feet_xy": {f: bank.data.site_xpos[s][:2].copy() for f, s in feet.items()},
-                "knee_tau": np.abs(bank.actuators.tau_measured[knees]).max(),
-                "push": float(np.linalg.norm(bank.push_force_N())),
-            })
-            return cmd
+    def on_record(rec: Any) -> None:
+        row = dict(rec.truth)
+        row["phase"] = rec.phase
+        row["mode"] = rec.command.mode.copy()
+        rows.append(row)
+        if estop_at_s is not None and rec.tick == round(estop_at_s * RATE_HZ) - 1:
+            rt.mailbox.post("estop")
 
-        loop = ControlLoop(drv, handler, RATE_HZ, pacing="bus", receive_timeout_s=2.0)
-        drv.receive(timeout_s=1.0)
-        drv.send(JointCommand.damping(desc.n_joints))
-        drv.enable(timeout_s=2.0)
-        loop.run(seconds, trial.finished)
-        drv.send_stop()
-    return Run(trial, bank, loop, rows)
+    try:
+        rt.start()
+        assert rt.sim_bank is not None
+        rt.run(seconds, on_record=on_record, truth=_truth(rt.sim_bank, knees))
+    finally:
+        summary = rt.stop()
+    assert rt.sim_bank is not None
+    return Run(rt, rt.sim_bank, summary, rows)
 
 
 def _common_checks(run: Run) -> None:
-    assert run.trial.fault is None, run.trial.fault
-    assert run.trial.max_tau_ratio <= 1.0 + 1e-6  # |τ| ≤ τ̄ at every tick
+    assert run.summary["controller_fault"] is None, run.summary["controller_fault"]
+    assert run.summary["safety_latched"] is None, run.summary["safety_latched"]
+    assert run.summary["max_abs_tau_ratio"] <= 1.0 + 1e-6  # |τ| ≤ τ̄ at every tick
     c = run.bank.counters
     assert c.cone_violations == 0
     assert c.other_contacts == 0, run.bank.other_contact_names
@@ -86,7 +95,7 @@ def test_stand_10s_base_drift_below_5mm(anymal) -> None:
 def test_full_prong_trial(anymal) -> None:
     run = run_trial(anymal, 45.0, script=None)
     _common_checks(run)
-    s = run.trial.summary()
+    s = run.summary
     reached = [p["phase"] for p in s["phases"]]
     assert reached == ["STAND", "LOWER_TO_PRONGS", "ON_PRONGS", "FREE_FRONT_LEGS", "PLACE_FEET",
                        "ON_PRONGS", "LEAN_FREE_LEFT_LEGS", "PLACE_FEET", "ON_PRONGS", "RISE",
@@ -107,10 +116,12 @@ def test_full_prong_trial(anymal) -> None:
     assert held("FREE_FRONT_LEGS", ("LF_FOOT", "RF_FOOT")) >= 5.0
     assert held("LEAN_FREE_LEFT_LEGS", ("LF_FOOT", "LH_FOOT")) >= 2.0
     on_prongs = [r["q"][2] for r in rows if r["phase"] == Phase.ON_PRONGS.value]
-    prong_h = run.trial.phases.prong_height
+    assert run.rt.phases is not None
+    prong_h = run.rt.phases.prong_height
     assert abs(np.median(on_prongs) - prong_h) < 0.01
     final = rows[-1]["q"]
-    assert abs(final[2] - run.trial.phases.stand_height) < 0.01
+    assert run.rt.phases is not None
+    assert abs(final[2] - run.rt.phases.stand_height) < 0.01
     # place-feet puts the freed feet back on their footprints: a repeated trial keeps its stance
     for f, xy in rows[0]["feet_xy"].items():
         assert np.linalg.norm(rows[-1]["feet_xy"][f] - xy) < 0.02, f
@@ -132,9 +143,9 @@ def test_push_rejected_standing_and_on_prongs_knee_torque_lower_on_prongs(anymal
     _common_checks(stand)
     prong_push = PushProfile(force_N=(30.0, 0.0, 0.0), start_s=7.0, ramp_s=1.0, hold_s=5.0)
     prongs = run_trial(anymal, prong_push.end_s + 1.0,
-                       script=(ScriptStep(Phase.STAND, 1.0, "lower"),), push=prong_push)
+                       script=(ScriptStep(Phase.STAND, 1.0, Request.LOWER),), push=prong_push)
     _common_checks(prongs)
-    assert prongs.trial.phases.phase is Phase.ON_PRONGS
+    assert prongs.summary["phase"] == Phase.ON_PRONGS.value
     assert [r["phase"] for r in stand.rows][-1] == "STAND"
     knee_stand, disp_stand = _push_peak_knee(stand, stand_push)
     knee_prongs, disp_prongs = _push_peak_knee(prongs, prong_push)
@@ -150,31 +161,17 @@ def test_push_rejected_standing_and_on_prongs_knee_torque_lower_on_prongs(anymal
 
 @pytest.mark.slow
 def test_estop_switches_to_damping_and_stays(anymal) -> None:
-    trial = WbcTrial(anymal, RATE_HZ, script=())
-    with sim_bank_thread(anymal, BankConfig()) as sim:
-        bank = sim.bank
-        drv = ActuatorDriver(anymal, sim.driver_buses, silence_timeout_s=1.0)
-        modes = []
-
-        def handler(tick: int, t: float, st: Any, imu: Any, timer: Any) -> JointCommand:
-            if tick == int(1.0 * RATE_HZ):
-                trial.post("estop")
-            cmd = trial(tick, t, st, imu, timer)
-            modes.append((t, cmd.mode.copy()))
-            return cmd
-
-        loop = ControlLoop(drv, handler, RATE_HZ, pacing="bus", receive_timeout_s=2.0)
-        drv.receive(timeout_s=1.0)
-        drv.enable(timeout_s=2.0)
-        loop.run(2.0)
-        held = bank.actuators._mode.copy()
-    before = [m for t, m in modes if t < 0.99]
-    after = [m for t, m in modes if t >= 1.0]
+    run = run_trial(anymal, 2.0, script=(), estop_at_s=1.0)
+    before = [r["mode"] for r in run.rows if r["t"] < 0.99]
+    after = [r["mode"] for r in run.rows if r["t"] >= 1.0]
     assert all(np.all(m == 2) for m in before)          # PVT: torque control
     assert all(np.all(m == 1) for m in after)           # DAMPING from the e-stop on
+    held = run.bank.actuators._mode.copy()
     assert np.all(held == 1)
-    assert trial.supervisor.latched is not None and "estop" in trial.supervisor.latched
-    assert any(e.source == "estop" for e in trial.supervisor.events)
+    latched = run.summary["safety_latched"]
+    assert latched is not None and "estop" in latched
+    assert any(e["source"] == "estop" for e in run.summary["safety_events"])
+    assert run.summary["exit_reason"].startswith("fault: estop")
 
 
 @pytest.mark.slow

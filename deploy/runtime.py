@@ -44,11 +44,13 @@ import numpy as np
 
 from deploy.mailbox import Mailbox
 from deploy.report import RunStats, json_ready
+from deploy.suf_host import suf_monitor
 from deploy.telemetry.publisher import PublisherConfig
 from deploy.telemetry.robot_link import RobotLink
 from deploy.telemetry.schema import TOPICS, TopicPolicy
 from deploy.telemetry.tap import TelemetryTap
 from deploy.tick import Controller, PdController, RobotTick, TickRecord, WbcController
+from hal.actuator_bus import ActuatorBus
 from hal.description import RobotDescription, load_description
 from hal.driver import ActuatorDriver
 from hal.errors import BusError, DescriptionError, HalError, HalTimeoutError
@@ -255,13 +257,18 @@ class RobotRuntime:
     Args:
         config: What to build.
         desc: The robot description (default: loaded from ``config.robot``).
+        bus: Actuators to use instead of CAN (e.g. :class:`hal.actuator_bus.ReplayActuatorBus`
+            to replay a recording through the tick): no buses are opened and no sim host
+            starts.
 
     Raises:
         StartError: ``config`` cannot be built (kind ``config``).
     """
 
-    def __init__(self, config: RuntimeConfig, desc: RobotDescription | None = None) -> None:
+    def __init__(self, config: RuntimeConfig, desc: RobotDescription | None = None, *,
+                 bus: ActuatorBus | None = None) -> None:
         self.config = cfg = config
+        self._injected_bus = bus
         try:
             self.desc = desc if desc is not None else load_description(cfg.robot)
         except DescriptionError as exc:
@@ -336,30 +343,37 @@ class RobotRuntime:
             others = os.sched_getaffinity(0) - {cfg.loop_cpu}
             os.sched_setaffinity(0, others)
             self._report["affinity"] = {"loop": [cfg.loop_cpu], "others": sorted(others)}
-        self._open_buses()
-        logger = can.Logger(str(cfg.record_can)) if cfg.record_can else None
-        self.driver = driver = ActuatorDriver(
-            self.desc, self._buses, frame_logger=logger,
-            **({} if cfg.silence_timeout_s is None
-               else {"silence_timeout_s": cfg.silence_timeout_s}))
+        bus: ActuatorBus
+        if self._injected_bus is not None:
+            bus = self._injected_bus
+        else:
+            self._open_buses()
+            logger = can.Logger(str(cfg.record_can)) if cfg.record_can else None
+            if cfg.silence_timeout_s is None:
+                self.driver = ActuatorDriver(self.desc, self._buses, frame_logger=logger)
+            else:
+                self.driver = ActuatorDriver(self.desc, self._buses, frame_logger=logger,
+                                             silence_timeout_s=cfg.silence_timeout_s)
+            bus = self.driver
         if cfg.suf_rate_hz > 0 and cfg.controller == "wbc":
             # its own process: the SUF never holds the control loop's interpreter lock
-            self.suf_worker = SufProcessWorker(str(cfg.robot), rate_hz=cfg.suf_rate_hz)
+            self.suf_worker = SufProcessWorker(str(cfg.robot), suf_monitor,
+                                               rate_hz=cfg.suf_rate_hz)
         if cfg.realtime_setup:
             self._report["realtime"] = setup_realtime(
                 gil_switch_interval_us=cfg.gil_switch_us if cfg.gil_switch_us > 0 else None)
         if cfg.telemetry is not None:
             self._start_telemetry(cfg.telemetry)
         self.tick = RobotTick(
-            driver, self.estimator, self.supervisor, self.controller, self.phases,
+            bus, self.estimator, self.supervisor, self.controller, self.phases,
             self.script, self.mailbox, suf=self.suf_worker,
             suf_every=max(1, round(cfg.rate_hz / 50.0)), n_joints=self.desc.n_joints,
             receive_timeout_s=2.0 if cfg.pacing == "bus" else 0.0, timer=self.timer,
             loop_stats=self.loop_stats, publish=self.tap)
         try:
-            state, imu = driver.receive(timeout_s=0.5)
+            state, imu = bus.receive(timeout_s=0.5)
             self._warm_up(state, imu)
-            driver.enable(timeout_s=5.0)
+            bus.enable(timeout_s=5.0)
         except HalError as exc:
             raise StartError("hardware" if not cfg.sim else "sim",
                              f"actuators did not come up: {exc}") from exc
@@ -408,7 +422,8 @@ class RobotRuntime:
             raise StartError("config", f"scenario {cfg.scenario}: {exc}") from exc
 
     def _start_telemetry(self, tcfg: TelemetryConfig) -> None:
-        assert self.driver is not None
+        if self.driver is None:
+            raise StartError("config", "telemetry needs the CAN driver (not an injected bus)")
         self.listen = tcfg.listen or free_tcp_endpoint()
         topics = dict(TOPICS)
         if tcfg.rate_hz is not None:
@@ -521,8 +536,8 @@ class RobotRuntime:
         if self._stopped:
             return self.summary()
         self._stopped = True
-        if self.driver is not None:
-            self._guard("damping", self.driver.send_stop)
+        if self.tick is not None:
+            self._guard("damping", self.tick.bus.send_stop)
         if self.link is not None:
             self._report["telemetry"] = self._guard("telemetry", self.link.stop)
         if self.suf_worker is not None:

@@ -26,6 +26,14 @@ class ActuatorBus(Protocol):
         """Send one command per actuator (pinocchio joint order)."""
         ...
 
+    def enable(self, timeout_s: float = 1.0) -> None:
+        """Switch every actuator on; wait up to ``timeout_s`` [s] for their confirmation."""
+        ...
+
+    def send_stop(self) -> None:
+        """Leave every actuator in damping (the last commands of a run)."""
+        ...
+
 
 class FakeActuatorBus:
     """Twelve ideal actuators in memory: a PVT command's torque is applied at once.
@@ -49,10 +57,19 @@ class FakeActuatorBus:
         self.imu = ImuSample(stamp_s=0.0, counter=0)
         self.sent: list[JointCommand] = []
         """Every command sent, in order."""
+        self.enabled = False
 
     def receive(self, timeout_s: float = 0.0) -> tuple[JointState, ImuSample]:
         """The state after the last command (never waits)."""
         return self.state, self.imu
+
+    def enable(self, timeout_s: float = 1.0) -> None:
+        """Nothing to switch on."""
+        self.enabled = True
+
+    def send_stop(self) -> None:
+        """Damping on every joint."""
+        self.send(JointCommand.damping(self.state.q.shape[0]))
 
     def send(self, cmd: JointCommand) -> None:
         """Apply ``cmd`` ideally (see the class docstring)."""
@@ -65,3 +82,36 @@ class FakeActuatorBus:
         self.state.q[:] = np.where(pvt, cmd.q_ref, self.state.q)
         self.state.dq[:] = np.where(pvt, cmd.dq_ref, 0.0)
         self.imu.counter += 1
+
+
+class ReplayActuatorBus:
+    """Recorded readings played back, one per receive; commands are kept, not applied.
+
+    For replaying a recorded run through the whole tick without bus I/O (benchmarks): the
+    readings are ``(state, imu)`` pairs in tick order; past the end the last one repeats.
+    """
+
+    def __init__(self, readings: list[tuple[JointState, ImuSample]]) -> None:
+        if not readings:
+            raise ValueError("no readings to replay")
+        self.readings = readings
+        self.index = 0
+        self.sent = 0
+        self.enabled = False
+
+    def receive(self, timeout_s: float = 0.0) -> tuple[JointState, ImuSample]:
+        """The next recorded reading."""
+        st, imu = self.readings[min(self.index, len(self.readings) - 1)]
+        self.index += 1
+        return st, imu
+
+    def send(self, cmd: JointCommand) -> None:
+        """Count the command."""
+        self.sent += 1
+
+    def enable(self, timeout_s: float = 1.0) -> None:
+        """Nothing to switch on."""
+        self.enabled = True
+
+    def send_stop(self) -> None:
+        """Nothing to stop."""

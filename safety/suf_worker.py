@@ -14,7 +14,7 @@ import math
 import os
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -150,9 +150,12 @@ class SufWorker:
                 next_t = time.monotonic()
 
 
-def _suf_process_main(robot: str, requests: Any, results: Any,
-                      parent_pid: int | None = None) -> None:
+def _suf_process_main(robot: str, monitor_factory: Callable[[str], Any], requests: Any,
+                      results: Any, parent_pid: int | None = None) -> None:
     """Entry point of the SUF process: build the monitor, answer requests until ``None``.
+
+    ``monitor_factory(robot)`` builds the :class:`suf.monitor.SufMonitor` in the child (a
+    module-level function, so that it pickles under ``spawn``).
 
     Exits by itself when the parent process is gone (``parent_pid``: checked every second).
     """
@@ -162,11 +165,7 @@ def _suf_process_main(robot: str, requests: Any, results: Any,
     from hal.proc import die_with_parent
 
     die_with_parent()  # a SIGKILLed robot process leaves no orphan (also: the check below)
-    from hal.description import load_description
-    from suf.monitor import SufMonitor
-    from wbc.model import build_model
-
-    worker = SufWorker(SufMonitor(build_model(load_description(robot))))
+    worker = SufWorker(monitor_factory(robot))
     while True:
         try:
             item = requests.get(timeout=1.0)
@@ -190,13 +189,18 @@ class SufProcessWorker:
 
     Args:
         robot: Robot description name or TOML path (the child builds its own model).
+        monitor_factory: ``monitor_factory(robot)`` builds the SUF monitor in the child: a
+            module-level function (it is pickled), e.g. :func:`deploy.suf_host.suf_monitor`
+            (the composition root knows how the model is built; safety does not).
         rate_hz: Upper bound of the submission rate [Hz].
     """
 
-    def __init__(self, robot: str, rate_hz: float = 50.0) -> None:
+    def __init__(self, robot: str, monitor_factory: Callable[[str], Any],
+                 rate_hz: float = 50.0) -> None:
         import multiprocessing as mp
 
         self.robot = robot
+        self.monitor_factory = monitor_factory
         self.period_s = 1.0 / rate_hz
         self.stats = SufWorkerStats()
         self._ctx = mp.get_context("spawn")
@@ -210,8 +214,8 @@ class SufProcessWorker:
         """Start the SUF process (idempotent)."""
         if self._proc is None:
             self._proc = self._ctx.Process(target=_suf_process_main, name="suf-worker",
-                                           args=(self.robot, self._req, self._res,
-                                                 os.getpid()),
+                                           args=(self.robot, self.monitor_factory,
+                                                 self._req, self._res, os.getpid()),
                                            daemon=True)
             self._proc.start()
 

@@ -9,7 +9,8 @@ from tests.proc_helpers import parent_with_child, sigkill_parent_expect_child_ex
 PARENT = """
 import sys, time
 from safety.suf_worker import SufProcessWorker
-w = SufProcessWorker("anymal_b", rate_hz=20.0)
+from deploy.suf_host import suf_monitor
+w = SufProcessWorker("anymal_b", suf_monitor, rate_hz=20.0)
 w.start()
 print(w._proc.pid, flush=True)
 time.sleep(120)

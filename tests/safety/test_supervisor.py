@@ -127,11 +127,12 @@ def test_suf_worker_with_the_real_monitor(anymal) -> None:
 def test_suf_process_worker_answers_without_blocking(anymal) -> None:
     import time
 
+    from deploy.suf_host import suf_monitor
     from safety.suf_worker import SufProcessWorker
     from wbc.model import build_model
 
     rm = build_model(anymal)
-    worker = SufProcessWorker("anymal_b", rate_hz=100.0)
+    worker = SufProcessWorker("anymal_b", suf_monitor, rate_hz=100.0)
     worker.start()
     try:
         q = rm.q_on_prongs()

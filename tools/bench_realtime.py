@@ -30,15 +30,25 @@ wider than Poisson noise) and never below the Poisson error of the pooled counts
 from __future__ import annotations
 
 import argparse
+import bisect
 import contextlib
 import json
+import math
 import os
 import signal
+import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 from pathlib import Path
 from typing import Any
+
+import zenoh
+
+from deploy.telemetry.schema import topic_key
+from deploy.telemetry.zenoh_config import load_config
+from hal.netns import NetNamespace
 
 REPO = Path(__file__).resolve().parents[1]
 PROBE_PRIORITY = 90
@@ -57,8 +67,6 @@ def split_overruns(overrun_at_s: list[float], marks_s: list[float],
     Returns:
         ``(explained, own)``: overruns with a mark within ``window_s`` of them, and the rest.
     """
-    import bisect
-
     marks = sorted(marks_s)
     explained = 0
     for t in overrun_at_s:
@@ -70,25 +78,18 @@ def split_overruns(overrun_at_s: list[float], marks_s: list[float],
 
 CASES = {"none": [], "detached": ["--telemetry"], "viewer": ["--viewer"],
          "stalled": ["--stalled"]}
-"""Telemetry cases of ``--compare`` and the flags of each.
-
-A case may name a hand-over too, ``viewer@direct`` or ``detached@thread``
-(run_robot's ``--telemetry-handover``), to compare the two in the same interleaved rounds.
-"""
-HANDOVERS = ("thread", "direct")
+"""Telemetry cases of ``--compare`` and the flags of each."""
 
 
 def case_flags(case: str) -> list[str]:
-    """run_robot flags of a ``--compare`` case (``name`` or ``name@handover``).
+    """The flags of a ``--compare`` case.
 
     Raises:
-        ValueError: an unknown name or hand-over.
+        ValueError: an unknown case.
     """
-    name, _, handover = case.partition("@")
-    if name not in CASES or (handover and handover not in HANDOVERS):
-        raise ValueError(f"--compare case {case!r}: expected one of {', '.join(CASES)}, "
-                         f"optionally @{'/@'.join(HANDOVERS)}")
-    return CASES[name] + (["--telemetry-handover", handover] if handover else [])
+    if case not in CASES:
+        raise ValueError(f"--compare case {case!r}: expected one of {', '.join(CASES)}")
+    return list(CASES[case])
 
 
 def compare_counts(case: list[tuple[int, int]], base: list[tuple[int, int]]) -> dict[str, Any]:
@@ -105,8 +106,6 @@ def compare_counts(case: list[tuple[int, int]], base: list[tuple[int, int]]) -> 
         ``verdict``: ``"equal within noise"`` when |diff| ≤ 2·se, else ``"higher"`` or
         ``"lower"``.
     """
-    import math
-    import statistics
 
     def side(runs: list[tuple[int, int]]) -> tuple[float, float, float]:
         rates = [own / max(ticks, 1) for own, ticks in runs]
@@ -131,8 +130,6 @@ def _passed_on(args: argparse.Namespace) -> list[str]:
     """The options that go unchanged to run_robot (and to the runs of ``--compare``)."""
     out: list[str] = []
     for flag, value in (("--telemetry-priority", args.telemetry_priority),
-                        ("--telemetry-isolation", args.telemetry_isolation),
-                        ("--telemetry-handover", args.telemetry_handover),
                         ("--loop-cpu", args.loop_cpu)):
         if value is not None:
             out += [flag, str(value)]
@@ -176,19 +173,11 @@ def compare(args: argparse.Namespace) -> dict[str, Any]:
     verdicts = {c: compare_counts(pairs[c], pairs["none"]) for c in cases if c != "none"}
     # The acceptance: a subscriber (viewer, stalled) must not change the loop's timing
     # against telemetry with nobody subscribed; "none" shows what telemetry itself costs.
-    # (each against the detached case of its own hand-over)
-    vs_detached: dict[str, Any] = {}
-    for c in cases:
-        name, at, handover = c.partition("@")
-        ref = "detached" + at + handover
-        if name not in ("none", "detached") and ref in cases:
-            vs_detached[c] = compare_counts(pairs[c], pairs[ref])
-    # a case with a hand-over against the same case without one (run_robot's default)
-    vs_default_handover = {c: compare_counts(pairs[c], pairs[c.partition("@")[0]])
-                           for c in cases if "@" in c and c.partition("@")[0] in cases}
+    vs_detached = ({c: compare_counts(pairs[c], pairs["detached"])
+                    for c in cases if c not in ("none", "detached")}
+                   if "detached" in cases else {})
     return {"cases": cases, "rounds": args.rounds, "duration_s": args.duration,
-            "isolation": args.telemetry_isolation or "process",
-            "handover": args.telemetry_handover or "thread", "loop_cpu": args.loop_cpu,
+            "loop_cpu": args.loop_cpu,
             "own_overruns": {c: [p[0] for p in v] for c, v in pairs.items()},
             "ticks": {c: [p[1] for p in v] for c, v in pairs.items()},
             "probe_late_percent": {c: [100 * (r.get("platform_probe") or {}).get(
@@ -196,9 +185,8 @@ def compare(args: argparse.Namespace) -> dict[str, Any]:
             "viewer_state_received_missed": [
                 [(r.get("viewer") or {}).get("state_received"),
                  (r.get("viewer") or {}).get("state_missed")]
-                for c, rs in runs.items() if c.startswith("viewer") for r in rs],
+                for r in runs.get("viewer", [])],
             "vs_none": verdicts, "vs_detached": vs_detached,
-            "vs_default_handover": vs_default_handover,
             "subscribers_equal_within_noise": (
                 all(v["verdict"] == "equal within noise" for v in vs_detached.values())
                 if vs_detached else None)}
@@ -219,12 +207,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--telemetry-rate-hz", type=float, default=None,
                    help="passed to run_robot: rate of the state and timing topics [Hz]")
     p.add_argument("--telemetry-priority", type=int, default=None,
-                   help="passed to run_robot: SCHED_FIFO priority of the publisher thread "
-                   "(0: normal scheduling; default run_robot's)")
-    p.add_argument("--telemetry-isolation", choices=("process", "thread"), default=None,
-                   help="run_robot's --telemetry-isolation (default: run_robot's, process)")
-    p.add_argument("--telemetry-handover", choices=("thread", "direct"), default=None,
-                   help="run_robot's --telemetry-handover (default: run_robot's, thread)")
+                   help="passed to run_robot: SCHED_FIFO priority of the telemetry packing "
+                   "thread (0: normal scheduling; default run_robot's)")
     p.add_argument("--loop-cpu", type=int, default=None,
                    help="passed to run_robot: the loop's CPU, everything else on the others")
     p.add_argument("--telemetry", action="store_true",
@@ -258,15 +242,6 @@ def stalled_subscriber(endpoint: str, robot: str) -> int:
     After the first message it stops itself (SIGSTOP), so that its socket stops reading; it
     runs until killed.
     """
-    import threading
-
-    import zenoh
-
-    sys.path.insert(0, str(REPO))
-
-    from deploy.telemetry.schema import topic_key
-    from deploy.telemetry.zenoh_config import load_config
-
     got = threading.Event()
     # peer: retries the connection until the robot listens; it listens on a free port itself
     session = zenoh.open(load_config(None, connect=[endpoint], listen=["tcp/127.0.0.1:0"]))
@@ -323,8 +298,6 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> dict[str, Any
         if args.stalled:
             # run_robot and the subscriber in one namespace made here (run_robot makes its
             # own otherwise), so that the subscriber reaches the robot's loopback endpoint
-            from hal.netns import NetNamespace
-
             ns = stack.enter_context(NetNamespace())
             endpoint = "tcp/127.0.0.1:7447"
             cmd = ns.command([*cmd, "--in-netns", "--listen", endpoint])
@@ -376,8 +349,6 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> dict[str, Any
         "fifo": args.fifo,
         "telemetry": ("viewer" if args.viewer else "stalled" if args.stalled
                       else "detached" if args.telemetry else "none"),
-        "telemetry_isolation": (s.get("telemetry") or {}).get("isolation"),
-        "telemetry_handover": (s.get("telemetry") or {}).get("handover"),
         "telemetry_process_cpu_s": ((s.get("telemetry") or {}).get("publisher") or {}).get(
             "cpu_s"),
         "stalled_subscriber_frozen": stalled_state,
@@ -410,9 +381,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.compare:
         res = compare(args)
         if not args.json:
-            print(f"own overruns ({res['rounds']} rounds of {res['duration_s']:.0f} s, "
-                  f"telemetry isolation {res['isolation']}):")
-            for key in ("vs_none", "vs_detached", "vs_default_handover"):
+            print(f"own overruns ({res['rounds']} rounds of {res['duration_s']:.0f} s):")
+            for key in ("vs_none", "vs_detached"):
                 for c, v in res[key].items():
                     base = key[3:]
                     print(f"  {c:15s} vs {base:16s} {v['rate_percent']:.2f} % vs "

@@ -64,6 +64,10 @@ if str(REPO) not in sys.path:
 
 import numpy as np  # noqa: E402
 
+# The project's modules are imported inside the functions that use them: this file also runs
+# as the probe child (``--_probe``), which should start quickly, needs none of the loop side,
+# and must import rerun only after prepare_rerun_environment.
+
 MACHINE = f"{platform.node()} {platform.machine()} {os.cpu_count()} cpu"
 TARGET_ENQUEUE_P99_US = 50.0
 TARGET_VIEWER_PER_S = 400.0
@@ -416,8 +420,7 @@ def scenario(name: str, desc: Any, pool: SnapshotPool, args: argparse.Namespace,
     endpoint = tcp_endpoint(free_tcp_port())
     rrd = work / f"{name}.rrd" if name == "viewer" else None
     link = RobotLink(args.robot, None, [endpoint], None, rrd, description=desc,
-                     viewer_nice=args.viewer_nice, isolation=args.isolation,
-                     handover=args.handover)
+                     viewer_nice=args.viewer_nice)
     probe: Probe | None = None
     try:
         link.start()
@@ -491,7 +494,6 @@ def throughput(desc: Any, pool: SnapshotPool, args: argparse.Namespace, work: Pa
     link = RobotLink(args.robot, None, [endpoint], None, None, description=desc,
                      publisher_config=PublisherConfig(queue_length=n + 1,
                                                       dims=(7 + nj, 6 + nj, nj)),
-                     isolation=args.isolation, handover=args.handover,
                      ring_sizes=RingSizes(state_slots=n + 1))
     probe: Probe | None = None
     try:
@@ -543,7 +545,7 @@ def run_benchmark(args: argparse.Namespace) -> dict[str, Any]:
         "params": {k: v for k, v in vars(args).items()
                    if k in ("rate", "duration", "work_us", "flood_n", "flood_rates", "ring",
                              "rounds", "viewer_nice", "fifo", "gc_freeze",
-                             "switch_interval_us", "isolation", "handover")},
+                             "switch_interval_us")},
     }
     from importlib.metadata import version
 
@@ -683,12 +685,6 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
                    help="sys.setswitchinterval for the loop's process [µs] (0: Python's 5000)")
     p.add_argument("--viewer-nice", type=int, default=10,
                    help="niceness of the viewer and probe processes (0: same as the loop)")
-    p.add_argument("--isolation", choices=("process", "thread"), default="process",
-                   help="RobotLink isolation: the telemetry process fed by a shared-memory "
-                   "ring (default, as run_robot) or a publisher thread in the loop's process")
-    p.add_argument("--handover", choices=("thread", "direct"), default="thread",
-                   help="process isolation: the loop queues each snapshot for a packing "
-                   "thread (default, as run_robot) or packs it into the ring itself")
     p.add_argument("--quick", action="store_true", help="tiny sizes (figures not meaningful)")
     p.add_argument("--_probe", dest="probe", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--connect", default=None, help=argparse.SUPPRESS)

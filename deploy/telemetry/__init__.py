@@ -1,9 +1,9 @@
 """Live telemetry: the per-tick snapshot, its wire schema, and the non-blocking publisher.
 
 The control loop builds a :class:`TelemetrySnapshot` each tick and hands it to its
-:class:`~deploy.telemetry.robot_link.RobotLink`: by default into a shared-memory ring read by
-the telemetry process (:mod:`deploy.telemetry.link_process`), whose
-:class:`TelemetryPublisher` serialises and puts it on Zenoh under
+:class:`~deploy.telemetry.robot_link.RobotLink`, whose packing thread writes it into a
+shared-memory ring read by the telemetry process (:mod:`deploy.telemetry.link_process`); there a
+:class:`TelemetryPublisher` serialises it and puts it on Zenoh under
 ``prong/<robot>/telemetry/<topic>``. See ``docs/telemetry.md`` for the wire schema.
 """
 

@@ -1,8 +1,9 @@
-"""The command queryable inside the robot process, with rate limiting and clear refusals.
+"""The command queryable of the telemetry process, with rate limiting and clear refusals.
 
 :class:`CommandServer` declares ``prong/<robot>/cmd/*`` and serves queries on its own thread
 (never in Zenoh's callback): it parses the request, applies a token bucket per operator
-(``estop`` is exempt: it works at any time), calls the entry point's handler, and replies
+(``estop`` is exempt: it works at any time), calls the handler (in the telemetry process:
+the forwarder to the robot process's handler, :mod:`deploy.telemetry.link_process`), and replies
 ``{accepted, reason}``. Malformed payloads, unknown commands, a rate-limited operator and a
 handler that raises all get a refusal with the reason. Authentication and authorisation
 happen in Zenoh (ACL) before a query gets here; the ``operator`` field of the payload is the
@@ -43,7 +44,7 @@ class CommandServer:
     """Serves operator commands for one robot.
 
     Args:
-        session: Open Zenoh session of the robot process (owned by the caller).
+        session: Open Zenoh session (the telemetry process's; owned by the caller).
         robot: Robot name in ``prong/<robot>/cmd/<command>``.
         handler: Decides each command (phase logic / supervisor), see :data:`CommandHandler`.
         rate_per_s: Sustained commands per second per operator (``estop`` exempt).

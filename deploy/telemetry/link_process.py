@@ -3,13 +3,13 @@
 Why a process: every Python thread in the robot process shares the control loop's interpreter
 lock. A publisher thread that encodes ~70 µs per snapshot, or a queryable polled at 200 Hz,
 takes the lock each time the loop releases it (every CAN send and receive, every sleep), and
-the loop waits. Measured in session 3 (docs/telemetry.md): a viewer or a stalled subscriber
-cost the loop 0.1–0.8 % of its ticks. Here the robot process keeps only:
+the loop waits behind it (docs/telemetry.md has the figures: with the publisher as a thread of
+the robot process a viewer raised the loop's deadline misses clearly, with this process it
+does not). Here the robot process keeps only:
 
-- the loop thread's hand-over of each snapshot to a bounded queue (a ``deque.append``), and one
-  thread that packs them into shared-memory ring slots
-  (:class:`~deploy.telemetry.packing.HandoverThread`; no serialisation, no lock, no system
-  call; ``handover="direct"`` packs in the loop thread instead);
+- the loop thread's hand-over of each snapshot to a bounded queue (a ``deque.append``: no
+  serialisation, no lock, no system call), and one thread that packs them into
+  shared-memory ring slots (:class:`~deploy.telemetry.packing.HandoverThread`);
 - one thread blocked in ``recv`` on a socketpair, which wakes only for an operator command or
   a reply to the link's own requests.
 
@@ -51,7 +51,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from concurrent.futures import Future
 from dataclasses import asdict
 from pathlib import Path
@@ -59,7 +59,9 @@ from queue import Queue
 from typing import Any
 
 import msgpack
+import zenoh
 
+from deploy.telemetry.command_server import CommandHandler, CommandServer
 from deploy.telemetry.packing import (
     HandoverThread,
     Rings,
@@ -67,15 +69,14 @@ from deploy.telemetry.packing import (
     SnapshotReader,
     SnapshotWriter,
 )
-from deploy.telemetry.publisher import PublisherConfig
-from deploy.telemetry.schema import TelemetrySnapshot, TopicPolicy
+from deploy.telemetry.publisher import PublisherConfig, TelemetryPublisher
+from deploy.telemetry.schema import TelemetrySnapshot, TopicPolicy, topic_key
+from deploy.telemetry.zenoh_config import ZenohConfigError, load_config, subscriber_matches
 
 log = logging.getLogger(__name__)
 
 REPO = Path(__file__).resolve().parents[2]
 MAX_DATAGRAM = 1 << 20
-HANDOVERS = ("thread", "direct")
-CommandHandler = Callable[[str, dict[str, Any], str], tuple[bool, str]]
 
 
 class LinkProcessError(RuntimeError):
@@ -216,12 +217,8 @@ class LinkProcess:
         publisher_config: Topics, queue, meta period, the snapshot check's dims.
         command_handler: Decides operator commands (runs on this object's command thread;
             must be thread-safe); ``None``: no queryable.
-        ring_sizes: Slots of the shared-memory rings.
-        handover: How :meth:`publish` hands a snapshot over: ``"thread"`` (default) queues
-            it for this object's packing thread (:class:`~deploy.telemetry.packing.
-            HandoverThread`: a ``deque.append`` in the loop thread); ``"direct"`` packs it
-            into the ring in the calling thread (no other thread; ≈ 8 µs more per tick warm,
-            20–30 µs in a running loop).
+        ring_sizes: Slots of the shared-memory rings. The packing thread's queue is as long
+            as the state ring: what falls out of it is a gap the child counts.
         log_dir: Where the child's stderr goes.
         python: Interpreter of the child (default: this one).
         start_timeout_s: Longest wait for the child's session [s].
@@ -235,8 +232,7 @@ class LinkProcess:
 
     def __init__(self, robot: str, zenoh_config_path: Path | None, listen: Sequence[str],
                  publisher_config: PublisherConfig, command_handler: CommandHandler | None,
-                 *, ring_sizes: RingSizes | None = None, handover: str = "thread",
-                 log_dir: Path,
+                 *, ring_sizes: RingSizes | None = None, log_dir: Path,
                  python: str | None = None, start_timeout_s: float = 30.0,
                  request_timeout_s: float = 5.0, command_rate_per_s: float = 2.0,
                  command_burst: int = 3) -> None:
@@ -246,12 +242,8 @@ class LinkProcess:
         self.publisher_config = publisher_config
         self.command_handler = command_handler
         self.ring_sizes = ring_sizes or RingSizes()
-        if handover not in HANDOVERS:
-            raise ValueError(f"handover: {handover!r} not in {HANDOVERS}")
-        self.handover = handover
         self._handover: HandoverThread | None = None
         self._spent_handover: HandoverThread | None = None
-        self._n_direct = 0
         self.log_dir = Path(log_dir)
         self.python = python or sys.executable
         self.start_timeout_s = start_timeout_s
@@ -302,12 +294,11 @@ class LinkProcess:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.rings = Rings.create(self.ring_sizes)
         self.writer = SnapshotWriter(self.rings)
-        if self.handover == "thread":
-            cfg = self.publisher_config
-            self._handover = HandoverThread(  # as long as the ring: it is the buffer
-                self.writer, queue_length=self.ring_sizes.state_slots,
-                extras_length=cfg.event_queue_length, poll_period_s=cfg.poll_period_s,
-                name=f"link-pack-{self.robot}", thread_priority=cfg.thread_priority)
+        cfg = self.publisher_config
+        self._handover = HandoverThread(  # as long as the ring: it is the buffer
+            self.writer, queue_length=self.ring_sizes.state_slots,
+            extras_length=cfg.event_queue_length, poll_period_s=cfg.poll_period_s,
+            name=f"link-pack-{self.robot}", thread_priority=cfg.thread_priority)
         ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         try:
             theirs.set_inheritable(True)
@@ -435,23 +426,15 @@ class LinkProcess:
     def publish(self, snapshot: TelemetrySnapshot) -> None:
         """Hand this tick's snapshot over (the loop thread; never blocks, never raises).
 
-        Ownership passes here (the packing thread reads it later): do not mutate it.
+        Ownership passes here (the packing thread reads it later): do not mutate it. Before
+        :meth:`start` and after :meth:`stop_publishing` it does nothing.
         """
-        if self.handover == "thread":  # never also written from here: one producer per ring
-            h = self._handover
-            if h is not None:
-                h.put(snapshot)
-            return
-        w = self.writer
-        if w is not None and not self._stop_sent:
-            # by index as the hand-over thread does: a snapshot that cannot be packed is a
-            # gap the child counts (queue_dropped), in both modes
-            n = self._n_direct
-            self._n_direct = n + 1
-            w.write(snapshot, n)
+        h = self._handover  # the packing thread is the rings' only producer
+        if h is not None:
+            h.put(snapshot)
 
     def flush(self, timeout_s: float = 5.0) -> bool:
-        """Wait until the snapshots published so far are in the rings (``handover="thread"``).
+        """Wait until the snapshots published so far are in the rings (or counted as lost).
 
         Returns:
             False when the packing thread did not get there within ``timeout_s`` [s].
@@ -589,7 +572,8 @@ class _Forwarder:
         self._pending.fail_all((False, "robot process gone"))
 
 
-def _child_stats(publisher: Any, reader: SnapshotReader, commands: Any) -> dict[str, Any]:
+def _child_stats(publisher: TelemetryPublisher, reader: SnapshotReader,
+                 commands: CommandServer | None) -> dict[str, Any]:
     s = dict(publisher.stats().__dict__)
     s["scheduling"] = f"own process (pid {os.getpid()})"
     s["cpu_s"] = time.process_time()  # the telemetry process's CPU time so far [s]
@@ -627,15 +611,6 @@ def serve(argv: Sequence[str] | None = None) -> int:
     except (ValueError, KeyError, TypeError, OSError) as exc:
         chan.send({"op": "error", "message": f"bad arguments: {exc}"})
         return 2
-
-    import zenoh
-
-    from deploy.telemetry.command_server import CommandServer
-    from deploy.telemetry.publisher import TelemetryPublisher
-    from deploy.telemetry.robot_link import subscriber_matches
-    from deploy.telemetry.schema import topic_key
-    from deploy.telemetry.zenoh_config import ZenohConfigError, load_config
-
     try:
         conf = load_config(spec.get("zenoh_config"), listen=spec.get("listen") or None)
         session = zenoh.open(conf)
@@ -658,7 +633,7 @@ def serve(argv: Sequence[str] | None = None) -> int:
         return k
 
     forwarder = _Forwarder(chan)
-    commands = None
+    commands: CommandServer | None = None
     probe = None
     told_to_stop = False
     try:

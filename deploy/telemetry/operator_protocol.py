@@ -8,14 +8,28 @@ Query on ``prong/<robot>/cmd/<command>`` with payload
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import Any
 
 COMMAND_VERSION = 1
-COMMANDS = ("lower", "rise", "free-front-legs", "lean-lift-left", "place-feet", "damping",
-            "estop", "reset", "status")
-"""Operator commands (``place-feet`` puts freed legs back down before ``rise``). ``estop`` is
-never rate-limited."""
+COMMANDS: Mapping[str, str] = MappingProxyType({
+    "lower": "lower the body onto the prongs (from STAND, at rest)",
+    "rise": "rise off the prongs back to STAND (from ON_PRONGS, all four feet down)",
+    "free-front-legs": "lift both front legs; the prongs and the hind legs carry the body "
+                       "(from ON_PRONGS, prongs loaded)",
+    "lean-lift-left": "lean right onto the prongs and lift both left legs (from ON_PRONGS, "
+                      "prongs loaded)",
+    "place-feet": "put the freed legs back down on their lift-off footprints (before rise)",
+    "damping": "latch damping: every actuator only damps until reset",
+    "estop": "emergency stop: latch damping at once (never rate-limited)",
+    "reset": "clear a latched e-stop, damping or resettable safety fault",
+    "status": "report the phase, the controller fault and what is latched",
+})
+"""The operator commands, name -> what the robot does on it, in the order the CLI and
+docs/telemetry.md list them: the one list of commands (the CLI's choices and help, the
+server's check of a request, the documentation test)."""
 
 
 class CommandError(ValueError):

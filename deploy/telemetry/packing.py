@@ -3,9 +3,9 @@
 The loop thread must not serialise (msgpack of a whole snapshot costs more than the 50 µs
 enqueue budget) and must not share its interpreter lock with a publisher thread. So each
 snapshot goes as one flat float64 vector into a slot of a shared-memory ring
-(:mod:`deploy.telemetry.shm_ring`), written by :class:`SnapshotWriter` either in the loop
-thread or, by default, on a :class:`HandoverThread` that the loop feeds with a
-``deque.append``; the telemetry process turns it back into a
+(:mod:`deploy.telemetry.shm_ring`): the loop thread only appends it to the queue of a
+:class:`HandoverThread`, whose thread writes it with :class:`SnapshotWriter`; the telemetry
+process reads it back with :class:`SnapshotReader` into a
 :class:`~deploy.telemetry.schema.TelemetrySnapshot`:
 
 - **layout**: which names and lengths the vector holds (contacts, tasks, stages, CAN
@@ -181,16 +181,17 @@ def _signature(s: TelemetrySnapshot) -> tuple[Any, ...]:
 
 
 class SnapshotWriter:
-    """The loop thread's side: writes each snapshot into the rings (never blocks).
+    """The producer's side: writes each snapshot into the rings (never blocks).
 
     Args:
-        rings: The link's rings (this object is their only producer).
+        rings: The link's rings (this object is their only producer; in the robot process
+            it is called from the :class:`HandoverThread` only).
 
-    :meth:`write` costs one ``struct.pack_into`` into the slot and a CRC of the ~1.2 KiB
-    item (≈ 8 µs warm; in the loop: ``tools/bench_telemetry.py``); events and a new RFP
-    revision are msgpack-encoded on the ticks that carry them. Counters: ``written``,
-    ``oversize`` (items that did not fit their slot and were dropped), ``invalid``
-    (snapshots that could not be packed, e.g. a 2-D array; ``last_invalid`` says why).
+    :meth:`write_state` costs one ``struct.pack_into`` into the slot and a CRC of the
+    ~1.2 KiB item (≈ 8 µs warm); :meth:`write_extras` msgpack-encodes the events and a new
+    RFP revision on the ticks that carry them. Counters: ``written``, ``oversize`` (items
+    that did not fit their slot and were dropped), ``invalid`` (snapshots that could not be
+    packed, e.g. a 2-D array; ``last_invalid`` says why).
     """
 
     def __init__(self, rings: Rings) -> None:
@@ -207,20 +208,12 @@ class SnapshotWriter:
         self.invalid = 0
         self.last_invalid = ""
 
-    def write(self, s: TelemetrySnapshot, index: int | None = None) -> None:
-        """Hand one snapshot over (once per tick, from one thread; never raises).
-
-        The events and a new RFP are handed over even when the state item cannot be (too
-        large, or a field of the wrong shape): they are never lost with it.
-
-        Args:
-            s: The snapshot.
-            index: Its index in the producer's count, as in :meth:`write_state`.
-        """
-        self.write_extras(s, self.write_state(s, index))
-
     def write_state(self, s: TelemetrySnapshot, index: int | None = None) -> int:
         """Write the state item of ``s``; returns the ring index it has (or would have had).
+
+        Never raises: a snapshot that cannot be packed (a field of the wrong shape) or is
+        too large for a slot is counted (``invalid``, ``oversize``), and its events and RFP
+        can still be written with :meth:`write_extras` under the returned index.
 
         Args:
             s: The snapshot.
@@ -269,7 +262,10 @@ class SnapshotWriter:
         return ring.head  # the index the next state item will have
 
     def write_extras(self, s: TelemetrySnapshot, index: int) -> None:
-        """Write the events of ``s`` and its RFP if new (state item ``index``; never raises)."""
+        """Write the events of ``s`` and its RFP if new (state item ``index``; never raises).
+
+        Call it after :meth:`write_state` of the same snapshot, with the index that returned.
+        """
         try:
             if s.events:
                 self._put(self.rings.events, [index, s.tick, s.time_s,
@@ -347,10 +343,11 @@ class HandoverThread:
     """Takes snapshots from the loop thread in a bounded queue; a thread packs them into rings.
 
     The loop thread's :meth:`put` is a ``deque.append`` (≈ 1 µs; no lock, no system call,
-    no wake-up): the packing (:meth:`SnapshotWriter.write`, ≈ 8 µs warm, 20–30 µs in a loop
-    whose caches the other processes have cooled) runs on this object's thread, which polls
-    every ``poll_period_s``, packs one snapshot at a time and yields the interpreter lock
-    between them.
+    no wake-up): the packing (:meth:`SnapshotWriter.write_state` and
+    :meth:`~SnapshotWriter.write_extras`, ≈ 8 µs warm, 20–30 µs in a loop whose caches the
+    other processes have cooled) runs on this object's thread, which polls every
+    ``poll_period_s``, packs one snapshot at a time and yields the interpreter lock between
+    them.
 
     Nothing is lost silently: a full queue drops its oldest snapshot, and the state ring skips
     that index, so the telemetry process counts it in ``queue_dropped`` as any other loss.

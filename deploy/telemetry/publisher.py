@@ -1,13 +1,15 @@
-"""Non-blocking telemetry publisher: the loop enqueues, a thread serialises and puts on Zenoh.
+"""Telemetry publisher of the telemetry process: snapshots in, a thread serialises and puts.
 
-The control loop calls :meth:`TelemetryPublisher.enqueue` once per tick. It never blocks and
-never serialises: it copies the snapshot (or takes ownership with ``copy=False``) and appends
-it to a bounded deque; when the deque is full the oldest snapshot falls out. Each queued item
-carries its enqueue index, so the publisher thread counts the dropped snapshots exactly from
-the gaps without a lock on the loop's side.
+The telemetry process (:mod:`deploy.telemetry.link_process`) reads the shared-memory rings in
+the publisher thread's ``feed`` and calls :meth:`TelemetryPublisher.enqueue` for each snapshot.
+``enqueue`` never blocks and never serialises: it copies the snapshot (or takes ownership with
+``copy=False``) and appends it to a bounded deque; when the deque is full the oldest snapshot
+falls out. Each queued item carries its index (the ring index in the telemetry process), so
+the publisher thread counts the dropped snapshots exactly from the gaps, including those lost
+in the ring.
 
-The publisher thread (``start()`` / ``stop()``; the entry point owns its lifetime) polls the
-queue every ``poll_period_s`` (the loop never signals it), applies each topic's decimation,
+The publisher thread (``start()`` / ``stop()``; its owner controls the lifetime) polls the
+queue every ``poll_period_s`` (nobody signals it), applies each topic's decimation,
 encodes (:mod:`deploy.telemetry.schema`) and puts on publishers declared once with
 ``CongestionControl.DROP``: a slow or absent subscriber makes Zenoh drop, never wait. Safety
 events travel in their own bounded queue so that dropping state snapshots never drops an
@@ -29,7 +31,6 @@ from typing import Any
 
 import zenoh
 
-from deploy.telemetry.sched import fifo_this_thread
 from deploy.telemetry.schema import (
     META_TOPIC,
     TOPICS,
@@ -58,25 +59,28 @@ class PublisherConfig:
     """Publisher settings.
 
     Attributes:
-        queue_length: Snapshots held between the loop and the publisher thread (≈ 0.64 s at
+        queue_length: Snapshots held between the feed and the publisher thread (≈ 0.64 s at
             400 Hz for 256).
         event_queue_length: Safety-event batches held (events are never decimated).
         topics: Policy per topic (default :data:`~deploy.telemetry.schema.TOPICS`).
         meta_period_s: Wall-clock period of the ``meta`` counters message [s].
         dims: ``(nq, nv, n_joints)`` to check each snapshot on the publisher thread (a bad
             snapshot is counted in ``invalid`` and skipped); ``None`` skips the check.
-        poll_period_s: The publisher thread drains the queue every ``poll_period_s`` [s]. The
-            loop never signals it: a wake-up (``threading.Event.set``) from the loop thread
-            costs a futex call and contends for the event's lock with the waking thread
-            (measured: enqueue wall p99 up to 0.3 ms with per-tick wake-ups, tools/
-            bench_telemetry.py); polling adds at most this much latency.
-        thread_priority: Run the publisher thread under SCHED_FIFO at this priority (1..99);
-            ``None``: normal scheduling. With a SCHED_FIFO control loop in the same process,
-            give it a priority below the loop's and above every other real-time task on the
-            machine (priority ceiling for the interpreter lock): a normal-priority thread
-            preempted while it holds the lock keeps the loop waiting until the scheduler
-            runs it again (measured: docs/telemetry.md). Not permitted: logged, normal
-            scheduling.
+        poll_period_s: The publisher thread, and in the robot process the packing thread
+            (:class:`~deploy.telemetry.packing.HandoverThread`), look at their queue every
+            ``poll_period_s`` [s]. The producer never signals them: a wake-up
+            (``threading.Event.set``) from the loop thread costs a futex call and contends
+            for the event's lock with the waking thread (enqueue wall p99 up to 0.3 ms with
+            per-tick wake-ups, ``tools/bench_telemetry.py``); polling adds at most this much
+            latency.
+        thread_priority: SCHED_FIFO priority (1..99) of the packing thread in the robot
+            process, the one telemetry thread that takes the control loop's interpreter
+            lock; ``None``: normal scheduling. Give it a priority below the loop's and above
+            every other real-time task on the machine (priority ceiling for the interpreter
+            lock): a normal-priority thread preempted while it holds the lock keeps the loop
+            waiting until the scheduler runs it again. The telemetry process's own threads,
+            this publisher's included, run under normal scheduling: they have their own
+            interpreter lock.
     """
 
     queue_length: int = 256
@@ -140,7 +144,8 @@ class TelemetryPublisher:
         robot: Robot name used in the key expressions.
         config: Queue length, topic policies, checks.
 
-    The loop thread calls only :meth:`enqueue`. :meth:`start` declares the publishers and
+    The producer calls only :meth:`enqueue` / :meth:`enqueue_events` (or passes a ``feed`` to
+    :meth:`start` that does, on the publisher thread). :meth:`start` declares the publishers and
     starts the publisher thread; :meth:`stop` drains the queue, publishes the final ``meta``
     and joins the thread. Without :meth:`start`, :meth:`drain` publishes from the caller's
     thread (deterministic tests, single-threaded tools).
@@ -156,7 +161,7 @@ class TelemetryPublisher:
             maxlen=self.config.queue_length)
         self._events: deque[tuple[int, int, float, list[SafetyEvent]]] = deque(
             maxlen=self.config.event_queue_length)
-        # Written by the loop thread only.
+        # Written by the producer (the feed) only.
         self._n_enqueued = 0
         self._n_event_batches = 0
         # Written by the publishing thread only.
@@ -176,14 +181,12 @@ class TelemetryPublisher:
         self._feed: Callable[[], object] | None = None
         self._drain_lock = threading.Lock()
         self._closed = False
-        self.scheduling = "normal"
-        """Scheduling of the publisher thread once started (``thread_priority``)."""
 
-    # ---------------------------------------------------------------- loop thread
+    # ---------------------------------------------------------------- producer side
 
     def enqueue(self, snapshot: TelemetrySnapshot, *, copy: bool = True,
                 index: int | None = None) -> None:
-        """Queue one snapshot without blocking (call from the control loop, once per tick).
+        """Queue one snapshot without blocking (from one producer thread, the feed).
 
         Args:
             snapshot: This tick's snapshot.
@@ -282,7 +285,7 @@ class TelemetryPublisher:
         self.stop()
 
     def stats(self) -> PublisherStats:
-        """Return a copy of the counters (``enqueued`` as seen by the loop)."""
+        """Return a copy of the counters (``enqueued`` as seen by the producer)."""
         with self._stats_lock:
             s = PublisherStats(**{**self._stats.__dict__, "published": dict(self._seq)})
         s.enqueued = self._n_enqueued
@@ -291,7 +294,6 @@ class TelemetryPublisher:
     # ---------------------------------------------------------------- publishing thread
 
     def _run(self) -> None:
-        self.scheduling = fifo_this_thread(self.config.thread_priority, "telemetry publisher")
         last_meta = time.monotonic()
         while not self._stop.is_set():
             self._wake.wait(self.config.poll_period_s)  # set only by stop()
@@ -335,7 +337,7 @@ class TelemetryPublisher:
                 self._count("processed", 1)
                 self._publish_snapshot(snap)
                 n += 1
-                time.sleep(0)  # hand the GIL back to the control loop between snapshots
+                time.sleep(0)  # let the feed and the command threads run between snapshots
         return n
 
     def _count(self, name: str, k: int) -> None:

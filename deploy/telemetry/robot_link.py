@@ -1,8 +1,9 @@
-"""The robot process's link to the outside: Zenoh session, telemetry, commands, viewer child.
+"""The robot process's link to the outside: telemetry process (Zenoh), commands, viewer child.
 
-``deploy/run_robot.py`` owns one :class:`RobotLink`::
+The robot runtime (``deploy/runtime.py``, run by ``deploy/run_robot.py``) owns one
+:class:`RobotLink`::
 
-    link = RobotLink("anymal_b", None, ["tcp/127.0.0.1:7447"], handler, Path("trial.rrd"),
+    link = RobotLink("anymal_b", None, [DEFAULT_ROBOT_ENDPOINT], handler, Path("trial.rrd"),
                      description=desc)
     link.start()                       # telemetry process, viewer child
     try:
@@ -12,13 +13,14 @@
     finally:
         link.stop()                    # final meta, the viewer finishes the .rrd, session closed
 
-:meth:`RobotLink.publish` is the only call of the control loop. By default (``isolation=
-"process"``) it writes the snapshot into a shared-memory ring read by the telemetry process
-(:mod:`deploy.telemetry.link_process`), which owns the Zenoh session, the publisher and the
-command queryable: no telemetry code holds the loop's interpreter lock. ``isolation="thread"``
-keeps the session, a publisher thread and the command server in this process (a deque append
-per tick, see :class:`~deploy.telemetry.publisher.TelemetryPublisher`): simpler, for tools and
-tests without a control loop.
+(``DEFAULT_ROBOT_ENDPOINT`` from :mod:`deploy.telemetry.zenoh_config`: where the viewer and the
+operator CLI connect by default.)
+
+:meth:`RobotLink.publish` is the only call of the control loop: it queues the snapshot for the
+packing thread, which writes it into a shared-memory ring read by the telemetry process
+(:mod:`deploy.telemetry.link_process`). That process owns the Zenoh session, the publisher and
+the command queryable, so that no encoding and no Zenoh thread ever holds the loop's
+interpreter lock.
 
 :func:`snapshot_from_loop` builds a :class:`~deploy.telemetry.schema.TelemetrySnapshot` from the
 controller's own data with fresh float64 copies (so the snapshot can be handed over without
@@ -46,19 +48,18 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-import zenoh
 
-from deploy.telemetry.link_process import HANDOVERS, LinkProcess, LinkProcessError
+from deploy.telemetry.command_server import CommandHandler
+from deploy.telemetry.link_process import LinkProcess, LinkProcessError
 from deploy.telemetry.packing import RingSizes
-from deploy.telemetry.publisher import PublisherConfig, TelemetryPublisher
+from deploy.telemetry.publisher import PublisherConfig
 from deploy.telemetry.schema import SEVERITIES, Rfp, SafetyEvent, TelemetrySnapshot, topic_key
-from deploy.telemetry.zenoh_config import load_config
+from deploy.telemetry.zenoh_config import endpoints, load_config
+from hal.description import RobotDescription, load_description
 
 log = logging.getLogger(__name__)
 
 REPO = Path(__file__).resolve().parents[2]
-ISOLATIONS = ("process", "thread")
-"""Where the Zenoh session and the publisher run (see :class:`RobotLink`)."""
 CONTACT_THRESHOLD_N = 5.0
 """Default normal-force threshold [N] above which a contact counts as closed."""
 
@@ -68,15 +69,16 @@ class RobotLinkError(RuntimeError):
 
 
 class RobotLink:
-    """Zenoh session, telemetry publisher, operator command server and viewer child process.
+    """The telemetry process (session, publisher, command server) and the viewer child.
 
     Args:
         robot: Robot name in the key expressions (``prong/<robot>/...``), a plain name.
         zenoh_config_path: Zenoh JSON5 of the robot process (default ``deploy/zenoh/sim.json5``).
         listen: Listen endpoints (replace the file's when non-empty), e.g.
-            ``["tcp/127.0.0.1:7447"]``.
+            ``[DEFAULT_ROBOT_ENDPOINT]`` (``tcp/127.0.0.1:7447``, where the viewer and the
+            operator CLI connect by default); empty: the file's.
         command_handler: ``handler(command, args, operator) -> (accepted, reason)``, thread-safe
-            (it runs on the command server's thread); ``None``: no command server.
+            (it runs on the link's command thread); ``None``: no command queryable.
         rrd_path: Write a Rerun recording here with a viewer child process
             (``python -m tools.viewer --rrd``); ``None``: no viewer.
         description: The robot description (for the snapshot check ``(nq, nv, n_joints)`` and
@@ -88,43 +90,35 @@ class RobotLink:
             ``viewer_password_file``.
         viewer_user: Username of the viewer (usrpwd).
         viewer_password_file: File holding its password.
-        publisher_config: Queue length, topic policies (``dims`` is filled in if unset).
+        publisher_config: Queue length, topic policies, the packing thread's priority
+            (``dims`` is filled in if unset).
         viewer_start_timeout_s: Longest wait for the viewer to subscribe [s].
         viewer_stop_timeout_s: Longest wait for the viewer to finish the file [s].
-        viewer_log_dir: Where the viewer's stdout/stderr go (default: a temporary directory,
-            kept until :meth:`stop`).
+        viewer_log_dir: Where the viewer's stdout/stderr and the telemetry process's stderr
+            go (default: a temporary directory, kept until :meth:`stop`).
         python: Interpreter of the viewer child (default: this one).
         viewer_idle: Run the viewer child under SCHED_IDLE (``chrt --idle``) so it only uses
             CPU time the robot process does not want.
         viewer_nice: Niceness added to the viewer child (``nice -n``; 0: none). The viewer is
             not real-time; on a small machine it must not take CPU from the control loop
             (tools/bench_telemetry.py measures the loop's overruns with it attached).
-        isolation: ``"process"`` (default): session, publisher and command queryable in the
-            telemetry process; ``"thread"``: in this process (see the module docstring).
-        ring_sizes: Shared-memory ring slots (``isolation="process"``).
-        handover: ``isolation="process"``: ``"thread"`` (default) or ``"direct"``, see
-            :class:`~deploy.telemetry.link_process.LinkProcess`.
+        ring_sizes: Slots of the shared-memory rings to the telemetry process (default
+            :class:`~deploy.telemetry.packing.RingSizes`).
     """
 
     def __init__(self, robot: str, zenoh_config_path: Path | None, listen: Sequence[str],
-                 command_handler: Any | None = None, rrd_path: Path | None = None, *,
-                 description: Any | None = None, description_name: str | None = None,
+                 command_handler: CommandHandler | None = None, rrd_path: Path | None = None,
+                 *, description: RobotDescription | None = None,
+                 description_name: str | None = None,
                  viewer_config_path: Path | None = None, viewer_user: str | None = None,
                  viewer_password_file: Path | None = None,
                  publisher_config: PublisherConfig | None = None,
                  viewer_start_timeout_s: float = 90.0, viewer_stop_timeout_s: float = 60.0,
                  viewer_log_dir: Path | None = None, python: str | None = None,
                  viewer_nice: int = 10, viewer_idle: bool = True,
-                 isolation: str = "process", ring_sizes: RingSizes | None = None,
-                 handover: str = "thread") -> None:
+                 ring_sizes: RingSizes | None = None) -> None:
         topic_key(robot, "state")  # validates the name
-        if isolation not in ISOLATIONS:
-            raise ValueError(f"isolation: expected one of {ISOLATIONS}, got {isolation!r}")
-        self.isolation = isolation
         self.ring_sizes = ring_sizes
-        if handover not in HANDOVERS:
-            raise ValueError(f"handover: expected one of {HANDOVERS}, got {handover!r}")
-        self.handover = handover
         self.robot = robot
         self.zenoh_config_path = zenoh_config_path
         self.listen = list(listen)
@@ -144,9 +138,6 @@ class RobotLink:
             raise ValueError(f"viewer_nice: expected 0..19, got {viewer_nice}")
         self.viewer_nice = viewer_nice
         self.viewer_idle = viewer_idle
-        self.session: zenoh.Session | None = None
-        self.publisher: TelemetryPublisher | None = None
-        self.commands: Any | None = None
         self.viewer: subprocess.Popen[bytes] | None = None
         self.link_process: LinkProcess | None = None
         self._tmp: tempfile.TemporaryDirectory[str] | None = None
@@ -162,10 +153,11 @@ class RobotLink:
     # ------------------------------------------------------------------ lifetime
 
     def start(self) -> None:
-        """Open the session, start the publisher, the command server and the viewer child.
+        """Start the telemetry process (session, publisher, command server), then the viewer.
 
         Raises:
-            RobotLinkError: the session cannot open, or the viewer exits or does not
+            RobotLinkError: the telemetry process cannot open its session (e.g. a taken
+                port: the message has the child's reason), or the viewer exits or does not
                 subscribe within ``viewer_start_timeout_s`` (everything started is stopped).
             ZenohConfigError: a bad configuration file or endpoint.
         """
@@ -178,37 +170,18 @@ class RobotLink:
                 desc = self._desc()
                 n = int(desc.n_joints)
                 cfg = dataclasses.replace(cfg, dims=(7 + n, 6 + n, n))
-            if self.isolation == "process":
-                self.link_process = LinkProcess(
-                    self.robot, self.zenoh_config_path, self.listen, cfg,
-                    self.command_handler, ring_sizes=self.ring_sizes,
-                    handover=self.handover, log_dir=self._log_dir(), python=self.python)
-                try:
-                    self.link_process.start()
-                except LinkProcessError as exc:
-                    raise RobotLinkError(str(exc)) from exc
-            else:
-                self._start_in_thread(cfg)
+            self.link_process = LinkProcess(
+                self.robot, self.zenoh_config_path, self.listen, cfg, self.command_handler,
+                ring_sizes=self.ring_sizes, log_dir=self._log_dir(), python=self.python)
+            try:
+                self.link_process.start()
+            except LinkProcessError as exc:
+                raise RobotLinkError(str(exc)) from exc
             if self.rrd_path is not None:
                 self._start_viewer()
         except BaseException:
             self.stop()
             raise
-
-    def _start_in_thread(self, cfg: PublisherConfig) -> None:
-        conf = load_config(self.zenoh_config_path, listen=self.listen or None)
-        try:
-            self.session = zenoh.open(conf)
-        except zenoh.ZError as exc:
-            raise RobotLinkError(f"zenoh session: cannot open with listen {self.listen}: "
-                                 f"{exc} (is the port taken?)") from exc
-        self.publisher = TelemetryPublisher(self.session, self.robot, cfg)
-        self.publisher.start()
-        if self.command_handler is not None:
-            from deploy.telemetry.command_server import CommandServer
-
-            self.commands = CommandServer(self.session, self.robot, self.command_handler)
-            self.commands.start()
 
     def _log_dir(self) -> Path:
         if self.viewer_log_dir is not None:
@@ -222,10 +195,10 @@ class RobotLink:
     def stop(self) -> dict[str, Any]:
         """Stop everything (idempotent; never raises); returns :meth:`stats`.
 
-        Order: command server, publisher (drains and sends the final ``meta``; in the
-        telemetry process with ``isolation="process"``), the viewer (waits until it has
-        written the recording and exited; SIGTERM, then SIGKILL of its process group after
-        ``viewer_stop_timeout_s``), then the session (the telemetry process ends).
+        Order: the telemetry process stops its command queryable, drains the rings and
+        publishes the final ``meta``; then the viewer (waits until it has written the
+        recording and exited; SIGTERM, then SIGKILL of its process group after
+        ``viewer_stop_timeout_s``); then the telemetry process closes its session and exits.
         """
         if self._stopped or not self._started:
             return self.stats()
@@ -235,17 +208,6 @@ class RobotLink:
                 self.link_process.stop_publishing()
             except Exception:
                 log.exception("telemetry process stop")
-        if self.commands is not None:
-            try:
-                self.commands.stop()
-            except Exception:
-                log.exception("command server stop")
-        if self.publisher is not None:
-            try:
-                if not self.publisher.stop(timeout_s=5.0):
-                    log.error("telemetry publisher did not stop within 5 s")
-            except Exception:
-                log.exception("telemetry publisher stop")
         if self.viewer is not None:
             self._stop_viewer()  # it ends on the final meta (or its idle timeout)
         if self.link_process is not None:
@@ -253,11 +215,6 @@ class RobotLink:
                 self.link_process.close()
             except Exception:
                 log.exception("telemetry process close")
-        if self.session is not None:
-            try:
-                self.session.close()
-            except zenoh.ZError as exc:
-                log.warning("zenoh session close: %s", exc)
         if self._tmp is not None:
             self._tmp.cleanup()
             self._tmp = None
@@ -274,26 +231,22 @@ class RobotLink:
     # ------------------------------------------------------------------ control loop
 
     def publish(self, snapshot: TelemetrySnapshot, *, copy: bool = False) -> None:
-        """Enqueue this tick's snapshot (never blocks, never raises on a stopped link).
+        """Hand this tick's snapshot over (a queue append; never blocks, never raises).
+
+        Before :meth:`start` and after :meth:`stop` the snapshot is only counted
+        (``published_while_not_running``).
 
         Args:
             snapshot: The tick's snapshot; ownership passes to the link (``copy=False``): do
                 not mutate it afterwards (:func:`snapshot_from_loop` builds a fresh one).
-            copy: Copy the arrays first (≈ 10 µs) when the caller reuses its buffers.
+            copy: Copy the arrays first (≈ 10 µs) when the caller reuses its buffers (the
+                packing thread reads the snapshot up to a poll period later).
         """
-        if self._stopped:
-            self._not_running += 1
-            return
         lp = self.link_process
-        if lp is not None:
-            # the packing thread reads it up to a poll period later: copy if asked
-            lp.publish(snapshot.copy() if copy and lp.handover == "thread" else snapshot)
-            return
-        pub = self.publisher
-        if pub is None:
+        if self._stopped or lp is None:
             self._not_running += 1
             return
-        pub.enqueue(snapshot, copy=copy)
+        lp.publish(snapshot.copy() if copy else snapshot)
 
     def wait_matching(self, timeout_s: float,
                       give_up: Callable[[], bool] | None = None) -> bool:
@@ -304,51 +257,37 @@ class RobotLink:
         Raises:
             RobotLinkError: the link is not started or its telemetry process is gone.
         """
+        lp = self.link_process
+        if lp is None:
+            raise RobotLinkError("RobotLink: not started")
         deadline = time.monotonic() + timeout_s
-        probe = None
-        try:
-            while True:
-                if self.link_process is not None:
-                    try:
-                        if self.link_process.matching():
-                            return True
-                    except LinkProcessError as exc:
-                        raise RobotLinkError(str(exc)) from exc
-                elif self.session is not None:
-                    if probe is None:
-                        probe = self.session.declare_publisher(topic_key(self.robot, "state"))
-                    if subscriber_matches(probe):
-                        return True
-                else:
-                    raise RobotLinkError("RobotLink: not started")
-                if time.monotonic() > deadline or (give_up is not None and give_up()):
-                    return False
-                time.sleep(0.02)
-        finally:
-            if probe is not None:
-                probe.undeclare()
+        while True:
+            try:
+                if lp.matching():
+                    return True
+            except LinkProcessError as exc:
+                raise RobotLinkError(str(exc)) from exc
+            if time.monotonic() > deadline or (give_up is not None and give_up()):
+                return False
+            time.sleep(0.02)
 
     # ------------------------------------------------------------------ report
 
     def stats(self) -> dict[str, Any]:
-        """Counters: publisher, commands, viewer (pid, running, exit code, its summary)."""
+        """Counters: publisher, commands, viewer (pid, running, exit code, its summary).
+
+        ``publisher``: the telemetry process's publisher counters with its ``ring`` losses,
+        the packing side's ``writer`` and ``handover`` counters and ``running``;
+        ``commands``: served / refused (with a command handler).
+        """
         out: dict[str, Any] = {"robot": self.robot, "started": self._started,
                                "stopped": self._stopped,
                                "published_while_not_running": self._not_running}
-        out["isolation"] = self.isolation
-        if self.isolation == "process":
-            out["handover"] = self.handover
         if self.link_process is not None:
             pub = self.link_process.stats()
             if "commands" in pub:
                 out["commands"] = pub.pop("commands")
             out["publisher"] = pub
-        if self.publisher is not None:
-            out["publisher"] = dict(self.publisher.stats().__dict__)
-            out["publisher"]["scheduling"] = self.publisher.scheduling
-        if self.commands is not None:
-            out["commands"] = {"served": self.commands.served,
-                               "refused": self.commands.refused}
         if self.viewer is not None:
             out["viewer"] = {"pid": self.viewer.pid, "running": self.viewer.poll() is None,
                              "exit_code": self._viewer_exit, "killed": self._viewer_killed,
@@ -357,24 +296,17 @@ class RobotLink:
 
     # ------------------------------------------------------------------ viewer child
 
-    def _desc(self) -> Any:
+    def _desc(self) -> RobotDescription:
         if self.description is None:
-            from hal.description import load_description
-
             self.description = load_description(self.description_name)
         return self.description
 
     def viewer_endpoint(self) -> str:
         """The endpoint the viewer connects to: the first listen endpoint, on loopback."""
-        endpoints: list[str] = list(self.listen)
-        if not endpoints:
-            conf = load_config(self.zenoh_config_path)
-            endpoints = json.loads(conf.get_json("listen/endpoints"))
-            if isinstance(endpoints, dict):  # per-mode form {router: [...], peer: [...]}
-                endpoints = [e for v in endpoints.values() for e in v]
-        if not endpoints:
+        eps = list(self.listen) or endpoints(load_config(self.zenoh_config_path), "listen")
+        if not eps:
             raise RobotLinkError("viewer: the robot listens nowhere (give listen endpoints)")
-        ep = str(endpoints[0])
+        ep = str(eps[0])
         proto, _, addr = ep.partition("/")
         host, _, port = addr.rpartition(":")
         if host in ("0.0.0.0", "[::]", "::"):
@@ -470,15 +402,6 @@ class RobotLink:
             self._viewer_summary = json.loads(lines[-1]) if lines else None
         except (OSError, ValueError) as exc:
             log.warning("viewer summary unreadable: %s", exc)
-
-
-def subscriber_matches(publisher: Any) -> bool:
-    """Whether a subscriber matches ``publisher`` (zenoh 1.10: ``matching_status.matching``).
-
-    zenoh's stub types ``matching_status`` as bool; at run time it is a MatchingStatus.
-    """
-    status = publisher.matching_status
-    return bool(getattr(status, "matching", status))
 
 
 # ---------------------------------------------------------------------- snapshot mapping
@@ -627,5 +550,4 @@ __all__ = [
     "can_counters_from",
     "snapshot_from_loop",
     "stage_times_from",
-    "subscriber_matches",
 ]

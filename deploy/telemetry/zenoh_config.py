@@ -3,7 +3,10 @@
 ``load_config`` parses a file with zenoh's own parser (zenoh 1.10 keys; unknown keys are an
 error), applies overrides (mode, listen and connect endpoints, username/password), and refuses
 a configuration that would scout (multicast or gossip enabled) unless told otherwise: nothing
-on prong discovers peers, every endpoint is explicit.
+on prong discovers peers, every endpoint is explicit. ``load_client_config`` is the same for
+the viewer and the operator CLI, which connect to :data:`DEFAULT_ROBOT_ENDPOINT` unless told
+otherwise. The small helpers below (:func:`endpoints`, :func:`subscriber_matches`, free
+loopback ports) are shared by the robot process, the telemetry process and the tools.
 """
 
 from __future__ import annotations
@@ -12,12 +15,18 @@ import json
 import socket
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import zenoh
 
 ZENOH_DIR = Path(__file__).resolve().parents[2] / "deploy" / "zenoh"
 SIM_CONFIG = ZENOH_DIR / "sim.json5"
 MODES = ("peer", "client", "router")
+DEFAULT_ROBOT_ENDPOINT = "tcp/127.0.0.1:7447"
+"""The robot process's default Zenoh listen endpoint (the listen endpoint of
+``deploy/zenoh/sim.json5``), and so where ``python -m tools.viewer`` and
+``python -m tools.operator`` connect when neither ``--connect`` nor their ``--config`` file
+names an endpoint."""
 
 
 class ZenohConfigError(ValueError):
@@ -93,3 +102,51 @@ def free_tcp_port() -> int:
 def tcp_endpoint(port: int, host: str = "127.0.0.1") -> str:
     """``tcp/<host>:<port>``."""
     return f"tcp/{host}:{port}"
+
+
+def endpoints(conf: zenoh.Config, which: str) -> list[str]:
+    """The ``listen`` or ``connect`` endpoints of ``conf``, in order.
+
+    The per-mode form (``{router: [...], peer: [...]}``) is flattened.
+
+    Raises:
+        ValueError: ``which`` is neither ``"listen"`` nor ``"connect"``.
+    """
+    if which not in ("listen", "connect"):
+        raise ValueError(f"which: expected 'listen' or 'connect', got {which!r}")
+    value = json.loads(conf.get_json(f"{which}/endpoints"))
+    if isinstance(value, dict):
+        return [str(e) for v in value.values() for e in v]
+    return [str(e) for e in value or []]
+
+
+def load_client_config(path: str | Path | None = None, *, mode: str = "client",
+                       connect: Sequence[str] | None = None, user: str | None = None,
+                       password: str | None = None) -> zenoh.Config:
+    """Configuration of a viewer or operator session: it connects, it does not listen.
+
+    Args:
+        path: JSON5 file; default ``deploy/zenoh/sim.json5``.
+        mode: ``"client"`` (default) or ``"peer"``.
+        connect: Endpoints of the robot. ``None``: the file's connect endpoints, or
+            :data:`DEFAULT_ROBOT_ENDPOINT` when the file has none (``sim.json5``).
+        user: Username for usrpwd authentication (with ``password``).
+        password: Its password.
+
+    Raises:
+        ZenohConfigError: as :func:`load_config`.
+    """
+    conf = load_config(path, mode=mode, connect=connect, listen=[], user=user,
+                       password=password)
+    if connect is None and not endpoints(conf, "connect"):
+        set_key(conf, "connect/endpoints", [DEFAULT_ROBOT_ENDPOINT])
+    return conf
+
+
+def subscriber_matches(publisher: Any) -> bool:
+    """Whether a subscriber matches ``publisher`` (zenoh 1.10: ``matching_status.matching``).
+
+    zenoh's stub types ``matching_status`` as bool; at run time it is a MatchingStatus.
+    """
+    status = publisher.matching_status
+    return bool(getattr(status, "matching", status))

@@ -86,7 +86,6 @@ def test_operator_lowers_then_estops_the_robot(tmp_path: Path) -> None:
     assert "estop" in (s["safety_latched"] or "")
     assert any(e["source"] == "estop" for e in s["safety_events"])
     assert s["telemetry"]["commands"]["served"] >= 5
-    assert s["telemetry"]["isolation"] == "process"
     assert s["affinity"]["loop"] == [0] and 0 not in s["affinity"]["others"]
 
 

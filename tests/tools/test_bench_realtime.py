@@ -112,12 +112,14 @@ def test_compare_counts_uses_the_spread_between_runs_and_a_poisson_floor():
     assert compare_counts([(0, 24000)], [(60, 24000)])["verdict"] == "lower"
 
 
-def test_compare_cases_name_a_handover_or_are_refused():
-    from tools.bench_realtime import case_flags
+def test_compare_cases_are_the_known_ones_or_refused():
+    from tools.bench_realtime import CASES, case_flags
 
     assert case_flags("none") == []
     assert case_flags("viewer") == ["--viewer"]
-    assert case_flags("viewer@direct") == ["--viewer", "--telemetry-handover", "direct"]
-    for bad in ("viewers", "viewer@fast", "@direct"):
+    assert case_flags("stalled") == ["--stalled"]
+    case_flags("detached").append("--changed")  # a copy: the table stays as it is
+    assert CASES["detached"] == ["--telemetry"]
+    for bad in ("viewers", "viewer@direct", "detached@thread", ""):
         with pytest.raises(ValueError, match="--compare case"):
             case_flags(bad)

@@ -59,11 +59,9 @@ def _wait(pred, timeout_s: float) -> bool:
     return pred()
 
 
-@pytest.mark.parametrize("handover", ["thread", "direct"])
-def test_overflow_while_the_telemetry_process_is_frozen_is_counted_exactly(make_link, anymal,
-                                                                          handover):
+def test_overflow_while_the_telemetry_process_is_frozen_is_counted_exactly(make_link, anymal):
     # a 1 s poll: the packing thread falls behind and its queue (64, as the ring) overflows
-    link = make_link(handover=handover, poll_period_s=1.0)
+    link = make_link(poll_period_s=1.0)
     link.start()
     gen = SyntheticTelemetry(anymal)
     assert link.proc is not None
@@ -84,12 +82,10 @@ def test_overflow_while_the_telemetry_process_is_frozen_is_counted_exactly(make_
     assert stats["events_dropped"] == 0  # event batches have their own ring
     after = link.stats()  # the final counters and the loop side's stay readable
     assert after["processed"] == stats["processed"]
-    if handover == "direct":
-        assert after["writer"]["written"] == n
-    else:  # what the hand-over queue dropped never reached the writer, and is counted too
-        h = after["handover"]
-        assert h["put"] == n and h["packed"] == after["writer"]["written"] < n
-        assert h["queued"] == 0 and h["extras_dropped"] == 0
+    # what the hand-over queue dropped never reached the writer, and is counted too
+    h = after["handover"]
+    assert h["put"] == n and h["packed"] == after["writer"]["written"] < n
+    assert h["queued"] == 0 and h["extras_dropped"] == 0
     link.publish(gen.snapshot(n))  # a no-op once stopped, never an error
     assert stats["published"]["events"] == sum(1 for k in range(n) if gen.snapshot(k).events)
 

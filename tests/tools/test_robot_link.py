@@ -53,8 +53,7 @@ def _rebuilt(gen: SyntheticTelemetry, k: int):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("isolation", ["process", "thread"])
-def test_robot_link_records_what_was_published(tmp_path, anymal, isolation):
+def test_robot_link_records_what_was_published(tmp_path, anymal):
     endpoint = tcp_endpoint(free_tcp_port())
     rrd = tmp_path / "link.rrd"
     commands: list[tuple[str, str]] = []
@@ -65,7 +64,7 @@ def test_robot_link_records_what_was_published(tmp_path, anymal, isolation):
 
     gen = SyntheticTelemetry(anymal)
     link = RobotLink(ROBOT, None, [endpoint], handler, rrd, description=anymal,
-                     viewer_log_dir=tmp_path / "viewer", isolation=isolation)
+                     viewer_log_dir=tmp_path / "viewer")
     try:
         link.start()
         viewer_pid = link.stats()["viewer"]["pid"]
@@ -110,10 +109,8 @@ def test_robot_link_records_what_was_published(tmp_path, anymal, isolation):
     assert len(meshes) == pub["published"]["rfp"] >= 1
 
 
-@pytest.mark.parametrize("isolation", ["process", "thread"])
-def test_publish_before_start_and_after_stop_is_counted_not_raised(anymal, isolation):
-    link = RobotLink(ROBOT, None, [tcp_endpoint(free_tcp_port())], description=anymal,
-                     isolation=isolation)
+def test_publish_before_start_and_after_stop_is_counted_not_raised(anymal):
+    link = RobotLink(ROBOT, None, [tcp_endpoint(free_tcp_port())], description=anymal)
     snap = SyntheticTelemetry(anymal).snapshot(0)
     link.publish(snap)
     link.start()

@@ -19,7 +19,7 @@ from deploy.telemetry.packing import (
     SnapshotReader,
     SnapshotWriter,
 )
-from deploy.telemetry.schema import Rfp, SafetyEvent
+from deploy.telemetry.schema import Rfp, SafetyEvent, TelemetrySnapshot
 from deploy.telemetry.shm_ring import HEADER_BYTES, SLOT_HEADER_BYTES, RingError, ShmRing
 from tools.synthetic_telemetry import SyntheticTelemetry
 
@@ -127,6 +127,10 @@ class Pipe:
     w: SnapshotWriter
     r: SnapshotReader
 
+    def write(self, s: TelemetrySnapshot) -> None:
+        """Write one snapshot as the packing thread does: its state item, then its extras."""
+        self.w.write_extras(s, self.w.write_state(s))
+
 
 @pytest.fixture
 def pipe(rings, anymal):
@@ -161,7 +165,7 @@ def test_every_field_survives_the_hand_over(pipe):
     gen, w, r = pipe.gen, pipe.w, pipe.r
     ticks = list(range(0, 40)) + list(range(395, 405))  # crosses an RFP revision
     for k in ticks:
-        w.write(gen.snapshot(k))
+        pipe.write(gen.snapshot(k))
     got = r.snapshots()
     assert [n for n, _ in got] == list(range(len(ticks)))
     sent = {}  # revision -> the mesh of the first snapshot that carried it (sent once)
@@ -178,7 +182,7 @@ def test_every_field_survives_the_hand_over(pipe):
 
 
 def test_events_survive_when_state_items_are_lost(pipe):
-    gen, w, r = pipe.gen, pipe.w, pipe.r
+    gen, r = pipe.gen, pipe.r
     long_text = "z" * (MAX_EVENT_TEXT + 50)
     n = 200  # more than the 64 state slots, fewer event batches than the 16 event slots
     for k in range(n):
@@ -186,7 +190,7 @@ def test_events_survive_when_state_items_are_lost(pipe):
         if k % 20 == 0:
             s.events = [SafetyEvent("warning", f"tick {k}", "test"),
                         SafetyEvent("info", long_text, "test")]
-        w.write(s)
+        pipe.write(s)
     got = r.snapshots()
     assert len(got) == 64 and r.lost == n - 64
     batches = r.events()
@@ -199,15 +203,15 @@ def test_events_survive_when_state_items_are_lost(pipe):
 
 
 def test_a_new_layout_mid_stream_is_followed(pipe):
-    consumer, gen, w, r = pipe.consumer, pipe.gen, pipe.w, pipe.r
+    consumer, gen, r = pipe.consumer, pipe.gen, pipe.r
     a = gen.snapshot(10)
     b = gen.snapshot(11)
     b.task_errors = {**b.task_errors, "new_task": np.arange(4.0)}
     b.can_counters = {**b.can_counters, "bus_off": 7}
     b.phase = "LEAN_FREE_LEFT_LEGS"
-    w.write(a)
-    w.write(b)
-    w.write(a)
+    pipe.write(a)
+    pipe.write(b)
+    pipe.write(a)
     got = [s for _, s in r.snapshots()]
     _assert_same(a, got[0])
     _assert_same(b, got[1])
@@ -218,22 +222,22 @@ def test_a_new_layout_mid_stream_is_followed(pipe):
 def test_a_snapshot_that_cannot_be_packed_is_counted_not_raised(pipe):
     gen, w, r = pipe.gen, pipe.w, pipe.r
     bad = _unpackable(gen, 1)
-    w.write(bad)
+    pipe.write(bad)
     worse = gen.snapshot(2)
     worse.contact_forces_N = {"LF_FOOT": np.zeros(2)}  # wrong length for its layout slot
-    w.write(gen.snapshot(3))
-    w.write(worse)
+    pipe.write(gen.snapshot(3))
+    pipe.write(worse)
     assert w.invalid == 2 and "error" in w.last_invalid.lower()
     assert [s.tick for _, s in r.snapshots()] == [3]
 
 
 def test_an_rfp_is_sent_once_per_revision(pipe):
-    producer, gen, w, r = pipe.producer, pipe.gen, pipe.w, pipe.r
+    producer, gen, r = pipe.producer, pipe.gen, pipe.r
     mesh = Rfp(np.eye(3), np.array([[0, 1, 2]], dtype=np.int32), 5)
     for k in range(10):
         s = gen.snapshot(k)
         s.rfp = mesh if k < 5 else Rfp(mesh.vertices_N * 2, mesh.faces, 6)
-        w.write(s)
+        pipe.write(s)
     assert producer.rfp.head == 2
     got = r.snapshots()
     assert [s.rfp.revision for _, s in got] == [5] * 5 + [6] * 5
@@ -259,12 +263,12 @@ def test_events_are_handed_over_even_when_the_state_item_is_not(pipe):
     gen, w, r = pipe.gen, pipe.w, pipe.r
     bad = _unpackable(gen, 1)
     bad.events = [SafetyEvent("critical", "pushed over", "safety")]
-    w.write(bad)
+    pipe.write(bad)
     huge = gen.snapshot(2)
     huge.task_errors = {"huge": np.zeros(5000)}  # 40 kB: larger than a state slot
     huge.events = [SafetyEvent("warning", "still here", "safety")]
-    w.write(huge)
-    w.write(huge)  # the too-large layout is remembered, not re-encoded
+    pipe.write(huge)
+    pipe.write(huge)  # the too-large layout is remembered, not re-encoded
     assert w.invalid == 1 and w.oversize == 2 and w.written == 0
     assert [b.events[0].text for b in r.events()] == ["pushed over", "still here", "still here"]
     assert r.snapshots() == []
@@ -277,7 +281,7 @@ def test_alternating_layouts_reuse_their_ids(pipe):
         s = gen.snapshot(k)
         if k % 2:
             s.task_errors = {**s.task_errors, "swing": np.ones(3)}
-        w.write(s)
+        pipe.write(s)
         got += r.snapshots()
     assert len(got) == 100 and r.lost == 0
     assert w._layout_id == 2 and len(r._layouts) == 2
@@ -285,8 +289,8 @@ def test_alternating_layouts_reuse_their_ids(pipe):
 
 
 def test_a_layout_written_between_the_readers_two_reads_is_found(pipe):
-    gen, w, r = pipe.gen, pipe.w, pipe.r
-    w.write(gen.snapshot(0))
+    gen, r = pipe.gen, pipe.r
+    pipe.write(gen.snapshot(0))
     assert len(r.snapshots()) == 1
     orig, calls = r._read_layouts, []
 
@@ -298,7 +302,7 @@ def test_a_layout_written_between_the_readers_two_reads_is_found(pipe):
     r._read_layouts = late_first_read
     s = gen.snapshot(1)
     s.task_errors = {"new": np.arange(2.0)}
-    w.write(s)
+    pipe.write(s)
     got = r.snapshots()
     assert [x.tick for _, x in got] == [1] and r.unknown_layout == 0 and len(calls) == 2
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import threading
 import time
 
@@ -166,35 +165,6 @@ def test_stop_is_idempotent_and_meta_counts(zenoh_pair, anymal):
     assert pub.stats().published["meta"] >= 1
     with pytest.raises(RuntimeError):
         pub.declare()
-
-
-def _thread_policy(thread: threading.Thread) -> int:
-    assert thread.native_id is not None
-    return os.sched_getscheduler(thread.native_id)
-
-
-@pytest.mark.skipif(not hasattr(os, "SCHED_FIFO"), reason="no POSIX real-time scheduling")
-def test_thread_priority_runs_the_publisher_thread_alone_under_fifo(zenoh_pair, anymal):
-    """The priority applies to the publisher thread only, never to the caller's thread."""
-    robot, _, _ = zenoh_pair
-    pub = TelemetryPublisher(robot, ROBOT, PublisherConfig(thread_priority=75))
-    caller = os.sched_getscheduler(0)
-    pub.start()
-    try:
-        assert _wait(lambda: pub.scheduling != "normal", 5.0)
-        thread = pub._thread
-        assert thread is not None
-        if os.geteuid() == 0:
-            assert pub.scheduling == "SCHED_FIFO 75"
-            assert _thread_policy(thread) == os.SCHED_FIFO
-            assert os.sched_getparam(thread.native_id).sched_priority == 75
-        else:
-            assert pub.scheduling.startswith("normal (SCHED_FIFO 75 not permitted")
-        assert os.sched_getscheduler(0) == caller
-        pub.enqueue(SyntheticTelemetry(anymal).snapshot(0))
-        assert _wait(lambda: pub.stats().processed == 1)
-    finally:
-        assert pub.stop()
 
 
 def test_thread_priority_out_of_range_is_refused():

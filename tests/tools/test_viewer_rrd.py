@@ -14,14 +14,33 @@ import numpy as np
 import psutil
 import pytest
 import zenoh
-from deploy.telemetry.demo import wait_for_subscriber
 
 from deploy.telemetry.publisher import PublisherConfig, TelemetryPublisher
-from deploy.telemetry.zenoh_config import free_tcp_port, load_config, tcp_endpoint
+from deploy.telemetry.schema import topic_key
+from deploy.telemetry.zenoh_config import (
+    free_tcp_port,
+    load_config,
+    subscriber_matches,
+    tcp_endpoint,
+)
 from tools.synthetic_telemetry import SyntheticTelemetry
 
 ROBOT = "anymal_b"
 REPO = Path(__file__).resolve().parents[2]
+
+
+def wait_for_subscriber(session: zenoh.Session, robot: str, timeout_s: float) -> bool:
+    """Wait until a subscriber matches ``prong/<robot>/telemetry/state`` (or the timeout [s])."""
+    probe = session.declare_publisher(topic_key(robot, "state"))
+    try:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if subscriber_matches(probe):
+                return True
+            time.sleep(0.02)
+        return False
+    finally:
+        probe.undeclare()
 
 
 def _non_loopback(proc: psutil.Process) -> list[str]:

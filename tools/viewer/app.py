@@ -2,9 +2,14 @@
 
 ``main(argv)`` parses arguments and calls :func:`run`. The process prepares a private Rerun
 state directory with analytics disabled before importing :mod:`rerun`, opens a Zenoh session
-(no scouting; ``--connect`` endpoints), and loops: poll the ring channel, log to Rerun. It
-ends on SIGINT/SIGTERM, after ``--duration`` seconds, or with ``--until-final`` when the
-publisher's final ``meta`` message arrives; it then prints its counters as one JSON line.
+(no scouting; ``--connect`` endpoints, by default the robot's default listen endpoint
+tcp/127.0.0.1:7447), and loops: poll the ring channel, log to Rerun. It ends on
+SIGINT/SIGTERM, after ``--duration`` seconds, or with ``--until-final`` when the publisher's
+final ``meta`` message arrives; it then prints its counters as one JSON line.
+
+``--spawn`` needs a display for the native viewer's window. Without one ($DISPLAY,
+$WAYLAND_DISPLAY and $WAYLAND_SOCKET unset) it records to out/viewer.rrd instead and says so:
+the native viewer would fail to open its window while the SDK kept waiting for it.
 """
 
 from __future__ import annotations
@@ -20,51 +25,91 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import zenoh
+
+from deploy.telemetry.schema import META_TOPIC
+from deploy.telemetry.zenoh_config import DEFAULT_ROBOT_ENDPOINT, endpoints, load_client_config
+from hal.description import load_description
+from tools.help_format import DefaultsHelpFormatter
+from tools.viewer.receiver import TelemetryReceiver
+from tools.viewer.rerun_env import prepare_rerun_environment, rerun_cli
+
 log = logging.getLogger("tools.viewer")
+
+HEADLESS_SPAWN_RRD = Path("out/viewer.rrd")
+"""Where ``--spawn`` records instead when there is no display (relative to the working
+directory)."""
+DISPLAY_VARIABLES = ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET")
+"""Environment variables of which the native viewer needs one to open a window."""
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """Command-line arguments of the viewer."""
-    p = argparse.ArgumentParser(prog="python -m tools.viewer", description=__doc__)
+    """Command-line arguments of the viewer (``--help`` shows every default)."""
+    p = argparse.ArgumentParser(prog="python -m tools.viewer", description=__doc__,
+                                formatter_class=DefaultsHelpFormatter)
     p.add_argument("--robot", default="anymal_b", help="robot name in the key expressions")
     p.add_argument("--description", default=None,
                    help="robot description (deploy/robots/<name>.toml); default: --robot")
-    p.add_argument("--config", default=None, help="Zenoh JSON5 file (default deploy/zenoh/"
-                   "sim.json5)")
+    p.add_argument("--config", default=None, help="Zenoh JSON5 file (default: deploy/zenoh/"
+                   "sim.json5; production: deploy/zenoh/operator.json5)")
     p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
-                   help="Zenoh endpoint of the robot, e.g. tcp/127.0.0.1:7447")
+                   help="Zenoh endpoint of the robot, repeatable (default: the --config "
+                   f"file's connect endpoints, or {DEFAULT_ROBOT_ENDPOINT}, the robot's "
+                   "default listen endpoint, when it has none)")
     p.add_argument("--mode", default="client", choices=("peer", "client"),
-                   help="Zenoh session mode (default client)")
-    p.add_argument("--user", default=None, help="Zenoh usrpwd username")
-    p.add_argument("--password-file", default=None, help="file holding the password")
+                   help="Zenoh session mode")
+    p.add_argument("--user", default=None,
+                   help="Zenoh usrpwd username (default: none, no usrpwd)")
+    p.add_argument("--password-file", default=None,
+                   help="file holding the password of --user (default: none)")
     sink = p.add_mutually_exclusive_group(required=True)
     sink.add_argument("--rrd", default=None, help="write the recording to this .rrd file")
-    sink.add_argument("--spawn", action="store_true", help="spawn a native Rerun viewer")
+    sink.add_argument("--spawn", action="store_true",
+                      help="spawn a native Rerun viewer; without a display ($DISPLAY, "
+                      f"$WAYLAND_DISPLAY unset) record to {HEADLESS_SPAWN_RRD} instead")
     sink.add_argument("--serve-web", action="store_true",
                       help="serve the web viewer on 127.0.0.1 (see --web-port)")
-    p.add_argument("--web-port", type=int, default=9090, help="web viewer HTTP port")
+    p.add_argument("--web-port", type=int, default=9090,
+                   help="web viewer HTTP port (--serve-web)")
     p.add_argument("--grpc-port", type=int, default=9876, help="Rerun gRPC port (--serve-web)")
     p.add_argument("--model-rate-hz", type=float, default=50.0,
                    help="rate of the 3-D robot, contacts and trajectory [Hz]")
-    p.add_argument("--duration", type=float, default=None, help="stop after this many s")
+    p.add_argument("--duration", type=float, default=None,
+                   help="stop after this many s (default: run until SIGINT/SIGTERM, or the "
+                   "final meta with --until-final)")
     p.add_argument("--until-final", action="store_true",
                    help="stop when the publisher's final meta message arrives")
     p.add_argument("--idle-timeout", type=float, default=None,
-                   help="with --until-final: also stop after this many s without data")
+                   help="with --until-final: also stop after this many s without data "
+                   "(default: no idle limit)")
     p.add_argument("--rerun-state-dir", default=None,
                    help="private Rerun config/data dir (default: a temporary directory)")
     p.add_argument("--ring", type=int, default=8192, help="subscriber ring length [samples]")
     return p
 
 
+def display_available(env: Mapping[str, str] | None = None) -> bool:
+    """Whether a native window can be opened: one of :data:`DISPLAY_VARIABLES` is set."""
+    e = os.environ if env is None else env
+    return any(e.get(k) for k in DISPLAY_VARIABLES)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the process exit code (0 ok, 2 bad arguments/config)."""
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
+    if args.spawn and not display_available():
+        rrd = HEADLESS_SPAWN_RRD
+        log.warning("no display ($%s unset): --spawn cannot open the native viewer's "
+                    "window; recording to %s instead. Open it with `rerun %s` where there is "
+                    "a display, or choose --rrd PATH or --serve-web.",
+                    ", $".join(DISPLAY_VARIABLES), rrd.resolve(), rrd)
+        rrd.parent.mkdir(parents=True, exist_ok=True)
+        args.spawn, args.rrd = False, str(rrd)
     stop = threading.Event()
 
     def _on_signal(signum: int, _frame: Any) -> None:
@@ -75,27 +120,27 @@ def main(argv: Sequence[str] | None = None) -> int:
         signal.signal(signal.SIGTERM, _on_signal)
     with tempfile.TemporaryDirectory(prefix="prong-rerun-") as tmp:
         state_dir = Path(args.rerun_state_dir or tmp)
-        from tools.viewer.rerun_env import prepare_rerun_environment
-
         prepare_rerun_environment(state_dir)
         summary = run(args, stop)
+    if args.rrd:
+        summary["rrd"] = str(args.rrd)
     print(json.dumps(summary, sort_keys=True))
     return 0
 
 
 def run(args: argparse.Namespace, stop: threading.Event) -> dict[str, Any]:
     """Subscribe and log until ``stop`` is set or a stop condition holds; returns counters."""
+    # Imported only here, after main() has prepared Rerun's private state directory with
+    # analytics off: prepare_rerun_environment must run before rerun is imported.
     import rerun as rr
 
-    from deploy.telemetry.zenoh_config import load_config
-    from hal.description import load_description
     from tools.viewer.rerun_log import RerunTelemetryLogger, blueprint
 
     password = None
     if args.password_file:
         password = Path(args.password_file).read_text().strip()
-    conf = load_config(args.config, mode=args.mode, connect=args.connect, listen=[],
-                       user=args.user, password=password)
+    conf = load_client_config(args.config, mode=args.mode, connect=args.connect,
+                              user=args.user, password=password)
     desc = load_description(args.description or args.robot)
     rec = rr.RecordingStream(f"prong_{args.robot}")
     children: list[subprocess.Popen[bytes]] = []
@@ -106,8 +151,6 @@ def run(args: argparse.Namespace, stop: threading.Event) -> dict[str, Any]:
         rec.spawn(default_blueprint=bp)
     else:
         # The CLI binds where we say (127.0.0.1); the SDK's serve_grpc would bind 0.0.0.0.
-        from tools.viewer.rerun_env import rerun_cli
-
         web = subprocess.Popen([rerun_cli(), "--serve-web", "--bind", "127.0.0.1",
                                 "--port", str(args.grpc_port), "--web-viewer-port",
                                 str(args.web_port), "--hide-welcome-screen"],
@@ -142,16 +185,12 @@ def run(args: argparse.Namespace, stop: threading.Event) -> dict[str, Any]:
 
 def _loop(args: argparse.Namespace, stop: threading.Event, conf: Any, logger: Any,
           t0: float) -> dict[str, Any]:
-    import zenoh
-
-    from deploy.telemetry.schema import META_TOPIC
-    from tools.viewer.receiver import TelemetryReceiver
-
     last_data = t0
     final = False
     with zenoh.open(conf) as session:
         receiver = TelemetryReceiver(session, args.robot, capacity=args.ring)
-        log.info("viewer subscribed to prong/%s/telemetry/** via %s", args.robot, args.connect)
+        log.info("viewer subscribed to prong/%s/telemetry/** via %s", args.robot,
+                 ", ".join(endpoints(conf, "connect")))
         try:
             while not stop.is_set():
                 msgs = receiver.poll(timeout_s=0.05)

@@ -25,6 +25,7 @@ import gc
 import json
 import logging
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -141,6 +142,8 @@ class RuntimeConfig:
         loop_cpu: Pin the loop thread to this CPU and everything else to the others.
         silence_timeout_s: Driver: an actuator silent this long is stale [s] (None: default).
         warmup_ticks: Controller calls before enabling (first-call costs paid early).
+        pace: Loop pacing override: ``bus`` runs ticks back to back (a replay), ``realtime``
+            on the deadline schedule (None: from ``sim`` and ``sim_mode``).
     """
 
     robot: str = "anymal_b"
@@ -167,10 +170,14 @@ class RuntimeConfig:
     loop_cpu: int | None = None
     silence_timeout_s: float | None = None
     warmup_ticks: int = 20
+    pace: Literal["bus", "realtime"] | None = None
 
     @property
     def pacing(self) -> Literal["bus", "realtime"]:
-        """``bus`` when the lockstep sim paces the loop, else ``realtime``."""
+        """``pace`` if set; else ``bus`` when the lockstep sim paces the loop (or a replay
+        runs ticks back to back), else ``realtime``."""
+        if self.pace is not None:
+            return self.pace
         return "bus" if self.sim and self.sim_mode == "lockstep" else "realtime"
 
     @property
@@ -329,7 +336,8 @@ class RobotRuntime:
         self._on_record: Callable[[TickRecord], None] | None = None
         self._report: dict[str, Any] = {}
         self._stopped = False
-        self._workdir = Path(tempfile.mkdtemp(prefix="prong-run-"))
+        self._workdir: Path | None = None
+        """Scratch folder of the sim process (ready file, summary); removed by stop()."""
 
     # ------------------------------------------------------------------ start-up
     def start(self) -> None:
@@ -395,6 +403,7 @@ class RobotRuntime:
                 self.sim_bank = SimBank(self.desc, bank_buses, bank_cfg)
                 self._stack.enter_context(bank_thread(self.sim_bank))
             elif cfg.host == "process":
+                self._workdir = Path(tempfile.mkdtemp(prefix="prong-run-"))
                 self._sim_proc = SimProcess(replace(cfg, channel_prefix=prefix), self.pose,
                                             self._workdir)
                 if cfg.realtime_setup:  # the sim stands in for the actuators: real time too
@@ -559,6 +568,8 @@ class RobotRuntime:
             self._report["sim"] = self._guard("sim process", self._sim_proc.stop) or {}
         self._guard("buses", close_buses, self._buses)
         self._guard("cleanup", self._stack.close)
+        if self._workdir is not None:
+            shutil.rmtree(self._workdir, ignore_errors=True)
         return self.summary()
 
     def _guard(self, what: str, fn: Callable[..., Any], *args: Any) -> Any:

@@ -42,7 +42,6 @@ import signal
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 import uuid
 from collections.abc import Callable, Mapping, Sequence
@@ -65,6 +64,12 @@ from hal.sim.bank import BankConfig, SimBank  # noqa: E402
 from hal.sim.inprocess import bank_thread  # noqa: E402
 from hal.transport import TransportConfig, close_buses, open_buses  # noqa: E402
 from hal.types import JointCommand, JointMode  # noqa: E402
+from tools.bench_common import (  # noqa: E402
+    process_cpu_s,
+    stats_ms,
+    thread_cpu_s,
+    write_json_line,
+)
 
 MACHINE = "2-core machine, shared with other work"
 TARGET_CODEC_US = 5.0
@@ -75,16 +80,6 @@ FD_DATA_BITRATE = 5_000_000
 
 # ---------------------------------------------------------------------------------------------
 # Small helpers
-
-
-def _stats_ms(samples_s: Sequence[float] | np.ndarray) -> dict[str, float]:
-    """Median, p99, mean and max of durations given in [s], returned in [ms]."""
-    a = np.asarray(samples_s, dtype=float) * 1e3
-    if a.size == 0:
-        return {"n": 0}
-    return {"n": int(a.size), "median_ms": float(np.median(a)),
-            "p99_ms": float(np.percentile(a, 99)), "mean_ms": float(a.mean()),
-            "max_ms": float(a.max())}
 
 
 def _virtual_cfg(tag: str) -> TransportConfig:
@@ -110,24 +105,6 @@ def _stand_bank_config(q_ref: np.ndarray, mode: str, rate_hz: float) -> BankConf
     return BankConfig(mode=mode, control_rate_hz=rate_hz,  # type: ignore[arg-type]
                       initial_base_height_m=float(q_ref[2]) + 0.002,
                       initial_q_joints_rad=tuple(float(x) for x in q_ref[7:]))
-
-
-def _thread_cpu_s(th: threading.Thread) -> float:
-    """CPU time [s] (user + system) used so far by thread ``th`` of this process."""
-    import psutil
-
-    for t in psutil.Process().threads():
-        if t.id == th.native_id:
-            return float(t.user_time + t.system_time)
-    raise RuntimeError(f"thread {th.name} not found")
-
-
-def _process_cpu_s(pid: int) -> float:
-    """CPU time [s] (user + system) used so far by process ``pid``."""
-    import psutil
-
-    ct = psutil.Process(pid).cpu_times()
-    return float(ct.user + ct.system)
 
 
 def _sleep_until(target: float) -> None:
@@ -178,7 +155,7 @@ def _driver_rig(desc: RobotDescription, tag: str, clock: Callable[[], float] = t
 
 
 def _transport_only(desc: RobotDescription, buses: Mapping[str, can.BusABC], resp: _Responder,
-                    cmd: JointCommand, ticks: int) -> dict[str, float]:
+                    cmd: JointCommand, ticks: int) -> dict[str, Any]:
     """python-can's share of a tick: 12 ``send`` + draining 15 frames with ``recv(0)``.
 
     The same frames as the driver's, sent and received on the driver's buses without the
@@ -204,7 +181,7 @@ def _transport_only(desc: RobotDescription, buses: Mapping[str, can.BusABC], res
                 pass
         t3 = time.perf_counter()
         per.append((t1 - t0) + (t3 - t2))
-    return _stats_ms(per)
+    return stats_ms(per, mean=True)
 
 
 def bench_driver_tick(desc: RobotDescription, cmd: JointCommand, ticks: int,
@@ -258,8 +235,8 @@ def bench_driver_tick(desc: RobotDescription, cmd: JointCommand, ticks: int,
     out: dict[str, Any] = {
         "ticks": ticks,
         "frames_per_tick": {"sent": 12, "received": 15},
-        "wall": _stats_ms(wall),
-        "cpu": _stats_ms(cpu),
+        "wall": stats_ms(wall, mean=True),
+        "cpu": stats_ms(cpu, mean=True),
         "send_wall_median_ms": float(np.median(wall_send) * 1e3),
         "receive_wall_median_ms": float(np.median(wall_recv) * 1e3),
         "transport_only": transport,
@@ -337,7 +314,8 @@ def drive_lockstep(drv: ActuatorDriver, cmd: JointCommand, ticks: int, warmup: i
         cpu.append(c1 - c0)
     drv.send_stop()
     c = drv.counters.as_dict()
-    return {"ticks": ticks, "round_trip": _stats_ms(rtt), "driver_cpu": _stats_ms(cpu),
+    return {"ticks": ticks, "round_trip": stats_ms(rtt, mean=True),
+            "driver_cpu": stats_ms(cpu, mean=True),
             "incomplete_ticks": incomplete,
             "counters": {k: c[k] for k in ("tx_frames", "rx_frames", "rx_own_echo",
                                            "state_frames", "lost", "late", "malformed")}}
@@ -385,9 +363,9 @@ def bench_roundtrip_virtual(desc: RobotDescription, cmd: JointCommand, q_ref: np
         with bank_thread(bank, name="bench-sim-bank") as th:
             drv = ActuatorDriver(desc, drv_buses)
             enable_driver(drv, desc.n_joints)
-            p0, cpu0 = bank.counters.periods, _thread_cpu_s(th)
+            p0, cpu0 = bank.counters.periods, thread_cpu_s(th)
             r = drive_lockstep(drv, cmd, ticks)
-            cpu1, p1 = _thread_cpu_s(th), bank.counters.periods
+            cpu1, p1 = thread_cpu_s(th), bank.counters.periods
         r["lockstep_timeouts"] = bank.counters.lockstep_timeouts
         r["bank_cpu_per_period_ms"] = 1e3 * (cpu1 - cpu0) / max(p1 - p0, 1)
         return r
@@ -411,9 +389,9 @@ def bench_realtime_virtual(desc: RobotDescription, cmd: JointCommand, q_ref: np.
             enable_driver(drv, desc.n_joints)
             p0, late0 = bank.counters.periods, bank.counters.late_periods
             bank.counters.max_lateness_s = 0.0  # count from the driven phase on
-            cpu0 = _thread_cpu_s(th)
+            cpu0 = thread_cpu_s(th)
             r = drive_realtime(drv, cmd, rate_hz, duration_s)
-            cpu1 = _thread_cpu_s(th)
+            cpu1 = thread_cpu_s(th)
             periods = bank.counters.periods - p0
             late = bank.counters.late_periods - late0
             max_late = bank.counters.max_lateness_s
@@ -513,10 +491,10 @@ def bench_udp(args: argparse.Namespace, pace: str) -> dict[str, Any]:
             stderr=bank_log.open("wb")))
         _wait_file(bank_ready, procs, 60.0)
         t_ready = time.monotonic()
-        cpu_ready = _process_cpu_s(procs[1].pid)  # `ip netns exec` execs: same pid
+        cpu_ready = process_cpu_s(procs[1].pid)  # `ip netns exec` execs: same pid
         timeout = 60.0 + (args.rtt_ticks * 0.05 if pace == "lockstep" else args.rt_duration)
         code = procs[0].wait(timeout)
-        cpu_end = _process_cpu_s(procs[1].pid)
+        cpu_end = process_cpu_s(procs[1].pid)
         t_end = time.monotonic()
         if code != 0:
             tail = bank_log.read_text(errors="replace")[-2000:]
@@ -579,7 +557,8 @@ def bench_lockstep(desc: RobotDescription, cmd: JointCommand, q_ref: np.ndarray,
         sub = bank.config.substeps
         sim_s = periods / rate_hz
         return {"rate_hz": rate_hz, "physics_dt_s": bank.config.physics_dt_s, "substeps": sub,
-                "periods": periods, "period": _stats_ms(per), "period_cpu": _stats_ms(cpu),
+                "periods": periods, "period": stats_ms(per, mean=True),
+                "period_cpu": stats_ms(cpu, mean=True),
                 "physics_steps_per_s": periods * sub / wall,
                 "periods_per_s": periods / wall,
                 "real_time_factor": sim_s / wall,
@@ -799,7 +778,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     res = run_benchmark(args)
     if args.json:
         res["driver_tick"].pop("profile_text", None)
-        print(json.dumps(res))
+        write_json_line(res)
     else:
         print(format_table(res))
     return 0

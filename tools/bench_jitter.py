@@ -32,6 +32,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from tools.bench_common import loadavg, percentile, write_json_line
 from wbc.loop import hold_cpu_latency, sleep_until
 
 CONFIGS = ("plain", "fifo", "qos", "fifo+qos", "spin")
@@ -58,8 +59,8 @@ def _sleeping_probe(duration_s: float, rate_hz: float,
     period_ms = period * 1e3
     return {
         "wakeups": n,
-        "late_p50_ms": float(np.median(late_ms)),
-        "late_p99_ms": float(np.percentile(late_ms, 99)),
+        "late_p50_ms": percentile(late_ms, 50),
+        "late_p99_ms": percentile(late_ms, 99),
         "late_max_ms": float(late_ms.max()),
         "late_over_period_fraction": float((late_ms > period_ms).mean()),
         "late_over_10ms": int((late_ms > 10).sum()),
@@ -126,8 +127,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mark-ms", type=float, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
-        print(json.dumps(child(args.child, args.duration, args.rate, args.priority,
-                               args.mark_ms)))
+        write_json_line(child(args.child, args.duration, args.rate, args.priority,
+                              args.mark_ms))
         return 0
     configs = [c for c in args.configs.split(",") if c]
     unknown = sorted(set(configs) - set(CONFIGS))
@@ -135,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--configs: unknown {unknown}; expected a subset of {CONFIGS}")
     results: dict[str, object] = {"rate_hz": args.rate, "duration_s": args.duration,
                                   "cpus": os.cpu_count(),
-                                  "loadavg_start": os.getloadavg()[0], "configs": {}}
+                                  "loadavg_start": loadavg()[0], "configs": {}}
     for c in configs:
         proc = subprocess.run([sys.executable, __file__, "--child", c, "--duration",
                                str(args.duration), "--rate", str(args.rate),
@@ -154,9 +155,9 @@ def main(argv: list[str] | None = None) -> int:
                   f"max {r['late_max_ms']:6.1f} ms; later than a period "
                   f"{100 * r['late_over_period_fraction']:5.2f} %, >10 ms {r['late_over_10ms']}, "
                   f">50 ms {r['late_over_50ms']}", flush=True)
-    results["loadavg_end"] = os.getloadavg()[0]
+    results["loadavg_end"] = loadavg()[0]
     if args.json:
-        print(json.dumps(results))
+        write_json_line(results)
     return 0
 
 

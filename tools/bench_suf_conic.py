@@ -10,8 +10,6 @@ fallbacks per backend (``nb``, ``ipm``);
 from __future__ import annotations
 
 import argparse
-import json
-import os
 from typing import Any
 
 import numpy as np
@@ -22,6 +20,7 @@ from suf.models import load_model
 from suf.problem import ProblemBuilder, SufProblem
 from suf.robust import BACKENDS, AffineSolver, QuadraticSolver
 from suf.scenarios import sample_configurations
+from tools.bench_common import loadavg, percentile, write_json_line
 
 CASES = (("teleoperation", False), ("teleoperation", True), ("manipulation", False),
          ("manipulation", True))
@@ -58,8 +57,8 @@ def run(n: int, seed: int) -> dict[str, Any]:
                 solver.solve(probs[0])  # build the per-size solver once
                 out = [solver.solve(p) for p in probs]
                 t = np.array([r.time_ms for r in out])
-                q1, med, q3 = np.percentile(t, [25, 50, 75])
-                per[backend] = {"median": float(med), "iqr": float(q3 - q1),
+                q1, med, q3 = (float(percentile(t, q) or 0.0) for q in (25, 50, 75))
+                per[backend] = {"median": med, "iqr": q3 - q1,
                                 "fallbacks": int(sum(r.info.get("fallbacks", 0)
                                                      for r in out))}
                 sufs[backend] = np.array([r.suf_N for r in out])
@@ -74,7 +73,7 @@ def main(n: int, seed: int, as_json: bool) -> None:
     """Run and print the table (and JSON)."""
     limit_blas_threads(1)
     res = run(n, seed)
-    print(f"load average: {os.getloadavg()[0]:.2f}; {n} configurations per case, seed {seed}")
+    print(f"load average: {loadavg()[0]:.2f}; {n} configurations per case, seed {seed}")
     others = [b for b in BACKENDS if b != "clarabel"]
     print(f"{'case':<26}{'method':<11}" + "".join(f"{b + ' [ms]':>22}" for b in BACKENDS)
           + "".join(f"{'rel diff ' + b:>15}" for b in others) + "  fallbacks")
@@ -86,7 +85,7 @@ def main(n: int, seed: int, as_json: bool) -> None:
             fb = " ".join(str(per[b]["fallbacks"]) for b in others)
             print(f"{key:<26}{method:<11}{cells}{diffs}  {fb}")
     if as_json:
-        print(json.dumps(res))
+        write_json_line(res)
 
 
 if __name__ == "__main__":

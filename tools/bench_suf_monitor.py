@@ -23,7 +23,6 @@ before and after.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import sys
@@ -32,21 +31,16 @@ from typing import Any
 
 import numpy as np
 
+from tools.bench_common import loadavg, percentile, write_json_line
+
 FEET = ("LF_FOOT", "LH_FOOT", "RF_FOOT", "RH_FOOT")
 PRONGS = ("FRONT_PRONG", "HIND_PRONG")
 
 
-def _loadavg() -> list[float]:
-    try:
-        return [float(x) for x in os.getloadavg()]
-    except OSError:  # pragma: no cover - not on Linux
-        return []
-
-
-def _stats(ms: list[float], lps: list[int]) -> dict[str, float]:
+def _stats(ms: list[float], lps: list[int]) -> dict[str, float | None]:
     a = np.asarray(ms)
     n = np.asarray(lps)
-    return {"median_ms": float(np.median(a)), "p95_ms": float(np.percentile(a, 95)),
+    return {"median_ms": percentile(a, 50), "p95_ms": percentile(a, 95),
             "max_ms": float(a.max()), "lps_mean": float(n.mean()), "lps_max": int(n.max())}
 
 
@@ -106,13 +100,13 @@ def run_benchmark(args: argparse.Namespace) -> dict[str, Any]:
         "on prongs, 4 feet + 2 prongs": (rm.q_on_prongs(), FEET + PRONGS),
         "standing, 4 feet": (stand, FEET),
     }
-    load_before = _loadavg()
+    load_before = loadavg()
     results = {name: run_case(rm, q0, cs, args.ticks, args.rate_hz, args.amp, args.seed)
                for name, (q0, cs) in cases.items()}
     return {"bench": "suf_monitor", "robot": "anymal_b", "ticks": args.ticks,
             "rate_hz": args.rate_hz, "amp_rad": args.amp, "seed": args.seed,
             "python": platform.python_version(), "cpus": os.cpu_count(),
-            "loadavg_before": load_before, "loadavg_after": _loadavg(), "cases": results}
+            "loadavg_before": load_before, "loadavg_after": loadavg(), "cases": results}
 
 
 def _print_table(r: dict[str, Any]) -> None:
@@ -160,7 +154,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
     r = run_benchmark(args)
     if args.json:
-        print(json.dumps(r))
+        write_json_line(r)
     else:
         _print_table(r)
     return 0

@@ -1,32 +1,43 @@
 """Benchmark the whole-body controller: tick time per trial phase, split by stage, and memory.
 
 Run ``.venv/bin/python tools/bench_wbc.py`` (tables) or ``... --json`` (the same figures as one
-JSON object on the last line). Every figure is measured when the script runs:
+JSON object on the last line); ``--quick`` runs every part short (seconds, not minutes);
+``--out FILE`` also appends the JSON object as one line to ``FILE``. Every figure is measured
+when the script runs:
 
-1. ``closed_loop``: the paper's prong trial (:class:`wbc.trial.WbcTrial`, default script) closed
-   over in-process python-can virtual buses with the MuJoCo sim bank in a thread, in lockstep
-   (the bus paces the loop), once per HQP backend. Each tick is attributed to the phase its
-   targets were built for (STAND, LOWER_TO_PRONGS, ON_PRONGS, FREE_FRONT_LEGS, PLACE_FEET,
-   LEAN_FREE_LEFT_LEGS, RISE) and split into ``estimate`` (the trial's StageTimer), ``model``
-   (pinocchio terms), ``build`` (tasks and levels), ``solve`` (HQP) (``WbcOutput.times_s``),
-   ``controller`` = model + build + solve, ``control`` (the trial's StageTimer: phase targets,
-   controller, command), ``tick`` (the whole tick without the bus wait: handler + send) and
-   ``receive`` (bus drain, which in lockstep includes waiting for the sim's physics). The sim
-   thread competes for the GIL here, so these are upper bounds.
+1. ``closed_loop``: the paper's prong trial (the default script) run by the robot process's
+   composition root, :class:`deploy.runtime.RobotRuntime`, over in-process python-can virtual
+   buses with the MuJoCo sim bank in a thread, in lockstep (the bus paces the loop), once per
+   HQP backend. The figures come from the tick records (:class:`deploy.tick.TickRecord`): each
+   tick is attributed to the phase its targets were built for (STAND, LOWER_TO_PRONGS,
+   ON_PRONGS, FREE_FRONT_LEGS, PLACE_FEET, LEAN_FREE_LEFT_LEGS, RISE) and split into the
+   tick's stages ``estimate``, ``supervise`` (pre- and post-check), ``control`` (phase targets,
+   controller, command), ``send`` and ``receive`` (bus drain, which in lockstep includes waiting
+   for the sim's physics) (``TickRecord.stage_s``), the controller's ``model`` (pinocchio
+   terms), ``build`` (tasks and levels) and ``solve`` (HQP) (``WbcOutput.times_s``),
+   ``controller`` = model + build + solve, ``tick`` (the whole tick without the bus wait) and
+   ``loop_cpu`` (the loop thread's CPU time per tick: the tick and the receive's polling, not
+   its waiting). Per run: controller time, wall time and CPU time of this process (and of each
+   of its threads), and the real-time factor against both. The sim thread competes for the
+   GIL, so the per-tick figures are upper bounds.
 2. ``replay``: the recorded ``(q, v, targets)`` of the first closed-loop run replayed through a
    fresh :meth:`wbc.controller.WholeBodyController.compute` per backend, in order (warm starts
    as in the loop), with no sim thread: the controller figures to compare with the targets
-   (``compute_cpu``: the thread's CPU time of the call, which preemption by other processes
+   (``TARGETS_MS``), plus the thread's CPU time per call (``compute_cpu``, which preemption
    of this shared machine does not inflate). The recordings are frozen out of the garbage
    collector's scans (``gc.freeze``) during the replays.
 3. ``replay_tick``: the recorded bus readings (joint states, IMU) replayed through a fresh
-   :class:`WbcTrial` (estimator -> phases -> controller -> command), no sim thread: the whole
-   tick without the bus I/O.
+   :class:`RobotRuntime` whose actuators are a :class:`hal.actuator_bus.ReplayActuatorBus`
+   (estimate -> supervise -> phases -> controller -> command, ticks back to back), no sim
+   thread: the whole tick without the bus I/O.
 4. ``tsid``: TSID on the same model and standing task, or a skip message when ``tsid`` is not
    importable (pip builds it from source in about 15 minutes; this bench never installs it).
 5. ``memory``: resident set size [MB] (psutil) at the bench's start, at the start and end of a
    long closed-loop run repeating the trial (``--minutes``), its maximum, and its growth
    [MB/min] (least-squares slope of samples taken every few seconds, first 20 % dropped).
+6. ``yardstick``: a fixed pure-Python loop timed at the start and at the end
+   (:func:`tools.bench_common.yardstick`): divide a figure by its ``min_ms`` to compare runs of
+   different days.
 
 Times are wall [ms] from ``time.perf_counter``, as median / p99 / max. The machine has 2 cores
 shared with other work: the load average is recorded with the figures; read p99 and max as
@@ -46,7 +57,7 @@ import platform
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -58,20 +69,28 @@ if str(REPO) not in sys.path:
 import numpy as np  # noqa: E402
 import psutil  # noqa: E402
 
+from deploy.runtime import RobotRuntime, RuntimeConfig  # noqa: E402
+from deploy.tick import TickRecord  # noqa: E402
+from hal.actuator_bus import ReplayActuatorBus  # noqa: E402
 from hal.description import RobotDescription, load_description  # noqa: E402
-from hal.driver import ActuatorDriver  # noqa: E402
-from hal.sim.inprocess import sim_bank_thread  # noqa: E402
-from hal.types import ImuSample, JointCommand, JointState  # noqa: E402
-from wbc.controller import PhaseTargets, WbcOutput, WholeBodyController  # noqa: E402
-from wbc.loop import ControlLoop, StageTimer  # noqa: E402
+from hal.types import ImuSample, JointState  # noqa: E402
+from tools.bench_common import (  # noqa: E402
+    by_group,
+    cpu_by_thread,
+    cpu_delta,
+    fmt_stats,
+    fmt_yardstick,
+    format_table,
+    loadavg,
+    process_cpu_s,
+    stats_ms,
+    write_json_line,
+    yardstick,
+)
+from wbc.controller import PhaseTargets, WholeBodyController  # noqa: E402
+from wbc.model import build_model  # noqa: E402
 from wbc.phases import Phase, PhaseConfig  # noqa: E402
-from wbc.trial import ScriptStep, WbcTrial, default_script  # noqa: E402
-
-
-def make_trial(desc: RobotDescription, backend: str,
-               script: tuple[ScriptStep, ...] | None) -> WbcTrial:
-    """The trial as run_robot builds it (its default supervisor, estimator and phases)."""
-    return WbcTrial(desc, RATE_HZ, script=script, backend=backend)
+from wbc.script import ScriptStep, default_script  # noqa: E402
 
 PHASES = tuple(p.value for p in (Phase.STAND, Phase.LOWER_TO_PRONGS, Phase.ON_PRONGS,
                                  Phase.FREE_FRONT_LEGS, Phase.PLACE_FEET,
@@ -80,10 +99,12 @@ BACKENDS = ("daqp", "proxsuite")
 RATE_HZ = 400.0
 TARGETS_MS = {"controller": {"median_ms": 0.5, "p99_ms": 1.0},
               "tick": {"median_ms": 1.0, "p99_ms": 2.0}}
-"""Targets on this 2-core machine, every phase (issue 4)."""
+"""Targets on this 2-core machine, every phase: controller (model + build + solve) and tick."""
 MACHINE = "2-core machine, shared with other work"
 TRIAL_S = 45.0
-"""Controller time of the default trial [s] (it finishes at about 41 s)."""
+"""Controller time bound of each closed-loop run [s] (the default trial ends before it)."""
+QUICK = {"seconds": 3.0, "minutes": 0.1, "tsid_ticks": 100}
+"""Sizes of ``--quick``: every part runs, in seconds rather than minutes."""
 
 _perf = time.perf_counter
 log = logging.getLogger("bench_wbc")
@@ -93,207 +114,175 @@ log = logging.getLogger("bench_wbc")
 # Statistics
 
 
-def stats_ms(samples_s: Sequence[float] | np.ndarray) -> dict[str, float | int | None]:
-    """Median, p99 and max [ms] of durations [s] (None when there are no samples)."""
-    a = np.asarray(samples_s, dtype=float) * 1e3
-    if a.size == 0:
-        return {"n": 0, "median_ms": None, "p99_ms": None, "max_ms": None}
-    return {"n": int(a.size), "median_ms": float(np.median(a)),
-            "p99_ms": float(np.percentile(a, 99)), "max_ms": float(a.max())}
-
-
 def by_phase(phases: Sequence[str], columns: dict[str, Sequence[float] | np.ndarray]
              ) -> dict[str, dict[str, Any]]:
     """Group per-tick durations [s] by phase: ``{phase: {column: stats_ms, "ticks": n}}``."""
-    ph = np.asarray(phases)
-    cols = {k: np.asarray(v, dtype=float) for k, v in columns.items()}
-    out: dict[str, dict[str, Any]] = {}
-    for p in PHASES:
-        sel = ph == p
-        entry: dict[str, Any] = {"ticks": int(sel.sum())}
-        for k, a in cols.items():
-            entry[k] = stats_ms(a[sel])
-        out[p] = entry
-    return out
+    return by_group(phases, columns, PHASES)
 
 
 # --------------------------------------------------------------------------------------------
 # Recording the closed loop
 
+COLUMNS = ("estimate", "supervise", "control", "send", "receive", "model", "build", "solve",
+           "tick", "loop_cpu")
+"""Per-tick figures [s] kept from each tick record (see the module docstring)."""
+
 
 @dataclass
 class Record:
-    """What one closed-loop run recorded, per tick."""
+    """What one run of the runtime recorded, per tick with a controller output."""
 
     backend: str
+    script: tuple[ScriptStep, ...] | None = None
+    """The script run (None: the default trial)."""
     phase: list[str] = field(default_factory=list)
-    estimate_s: list[float] = field(default_factory=list)
-    control_s: list[float] = field(default_factory=list)
-    model_s: list[float] = field(default_factory=list)
-    build_s: list[float] = field(default_factory=list)
-    solve_s: list[float] = field(default_factory=list)
-    tick_s: list[float] = field(default_factory=list)
-    receive_s: list[float] = field(default_factory=list)
+    columns: dict[str, list[float]] = field(
+        default_factory=lambda: {c: [] for c in COLUMNS})
     compute_inputs: list[tuple[np.ndarray, np.ndarray, PhaseTargets]] = field(
         default_factory=list)
-    readings: list[tuple[int, float, JointState, ImuSample]] = field(default_factory=list)
+    readings: list[tuple[JointState, ImuSample]] = field(default_factory=list)
+    """Every tick's bus reading (copies), in order: the whole-tick replay's input."""
     summary: dict[str, Any] = field(default_factory=dict)
     ticks: int = 0
     """Ticks with a controller output (counted also when nothing per tick is kept)."""
     wall_s: float = 0.0
     sim_s: float = 0.0
+    cpu_s: float = 0.0
+    """CPU time of this process during the run [s] (every thread: loop, sim bank, ...)."""
+    loop_cpu_s: float = 0.0
+    """CPU time of the loop thread during the run [s]."""
+    cpu_by_thread_s: dict[str, float] = field(default_factory=dict)
 
 
-class _RecordingController:
-    """Forward to a :class:`WholeBodyController`, keeping each compute's inputs and output."""
+class _Collector:
+    """``on_record`` of :meth:`RobotRuntime.run`: per-tick figures from each tick record.
 
-    def __init__(self, inner: WholeBodyController, keep_inputs: bool) -> None:
-        self.inner = inner
-        self.keep_inputs = keep_inputs
-        self.inputs: tuple[np.ndarray, np.ndarray, PhaseTargets] | None = None
-        self.out: WbcOutput | None = None
+    Args:
+        rt: The runtime (its stage timer has committed the tick when the record arrives).
+        rec: Where to keep the figures.
+        keep: Keep per-tick figures (False: count ticks only; the memory run's RSS must be the
+            robot's, not the bench's).
+        keep_inputs: Also keep the readings and the controller's inputs (replay inputs).
+        stop: Set when ``wall_limit_s`` [s] of wall time have passed since :meth:`begin`.
+        on_tick: Called as ``on_tick(tick)`` after each record (memory sampling).
+    """
 
-    def compute(self, q: np.ndarray, v: np.ndarray, targets: PhaseTargets) -> WbcOutput:
-        if self.keep_inputs:
-            self.inputs = (q.copy(), v.copy(), targets)
-        self.inputs_phase = targets.phase
-        self.out = self.inner.compute(q, v, targets)
-        return self.out
+    def __init__(self, rt: RobotRuntime, rec: Record, *, keep: bool, keep_inputs: bool,
+                 stop: threading.Event | None = None, wall_limit_s: float | None = None,
+                 on_tick: Callable[[int], None] | None = None) -> None:
+        self.rt, self.rec = rt, rec
+        self.keep, self.keep_inputs = keep, keep_inputs
+        self.stop, self.wall_limit_s, self.on_tick = stop, wall_limit_s, on_tick
+        self._cols = rec.columns
+        self._t0 = _perf()
+        self._cpu = time.thread_time()
 
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self.inner, name)
+    def begin(self) -> None:
+        """The run starts now (wall limit and the first tick's CPU count from here)."""
+        self._t0 = _perf()
+        self._cpu = time.thread_time()
+
+    def __call__(self, r: TickRecord) -> None:
+        cpu = time.thread_time()
+        loop_cpu, self._cpu = cpu - self._cpu, cpu
+        rec = self.rec
+        if self.keep_inputs:  # state and imu are the driver's buffers: copies
+            rec.readings.append((r.state.copy(), r.imu.copy()))
+        out, tg = r.wbc, r.targets
+        if out is not None and tg is not None and not r.safe_path:
+            rec.ticks += 1
+            if self.keep:
+                st, ts, c = r.stage_s, out.times_s, self._cols
+                rec.phase.append(tg.phase)
+                for s in ("estimate", "supervise", "control", "send", "receive"):
+                    c[s].append(st.get(s, 0.0))
+                c["model"].append(ts["model"])
+                c["build"].append(ts["build"])
+                c["solve"].append(ts["solve"])
+                c["tick"].append(self.rt.timer.last("tick") - st.get("receive", 0.0))
+                c["loop_cpu"].append(loop_cpu)
+                if self.keep_inputs:
+                    rec.compute_inputs.append((r.q, r.v, tg))  # q, v: the record's copies
+        if self.on_tick is not None:
+            self.on_tick(r.tick)
+        if (self.stop is not None and self.wall_limit_s is not None
+                and _perf() - self._t0 > self.wall_limit_s):
+            self.stop.set()
 
 
-class _TimerTap:
-    """A StageTimer stand-in for the handler: forwards every record and keeps this tick's."""
-
-    def __init__(self, timer: StageTimer) -> None:
-        self.timer = timer
-        self.current: dict[str, float] = {}
-
-    def record(self, stage: str, seconds: float) -> None:
-        self.current[stage] = self.current.get(stage, 0.0) + seconds
-        self.timer.record(stage, seconds)
+def _config(backend: str, script: tuple[ScriptStep, ...] | None, desc: RobotDescription,
+            **kw: Any) -> RuntimeConfig:
+    """The runtime configuration of the bench (no SUF worker in the loop)."""
+    return RuntimeConfig(robot=str(desc.source), script=script, backend=backend,
+                         rate_hz=RATE_HZ, suf_rate_hz=0.0, silence_timeout_s=1.0, **kw)
 
 
-class _TimedBus:
-    """Forward to the driver, timing ``receive`` and ``send`` [s]."""
-
-    def __init__(self, drv: ActuatorDriver) -> None:
-        self.drv = drv
-        self.receive_s = 0.0
-        self.send_s = 0.0
-
-    def receive(self, timeout_s: float = 0.0) -> tuple[JointState, ImuSample]:
-        t0 = _perf()
-        out = self.drv.receive(timeout_s)
-        self.receive_s = _perf() - t0
-        return out
-
-    def send(self, cmd: JointCommand) -> None:
-        t0 = _perf()
-        self.drv.send(cmd)
-        self.send_s = _perf() - t0
+def _trial_summary(s: dict[str, Any]) -> dict[str, Any]:
+    """What the bench reports of a runtime summary."""
+    return {"phases": [p["phase"] for p in s["phases"]],
+            "trial_finished": s["trial_finished"], "exit_reason": s["exit_reason"],
+            "controller_fault": s["controller_fault"], "safety_latched": s["safety_latched"],
+            "faults": [e for e in s["events"] if e["kind"] == "fault"],
+            "fallback_solves": s.get("fallback_solves"),
+            "degraded_ticks": s.get("degraded_ticks"),
+            "caps_lifted_ticks": s.get("caps_lifted_ticks"),
+            "warnings": [e for e in s["events"] if e["kind"] == "warning"],
+            "max_abs_tau_ratio": s["max_abs_tau_ratio"],
+            "level_status_counts": s["level_status_counts"],
+            "safe_path_ticks": s.get("safe_path_ticks")}
 
 
 def run_closed_loop(desc: RobotDescription, backend: str, seconds: float, *,
                     script: tuple[ScriptStep, ...] | None = None, record: bool = True,
                     wall_limit_s: float | None = None,
-                    on_tick: Any = None) -> Record:
-    """Run the trial closed over the sim bank (lockstep) and record every tick.
+                    on_tick: Callable[[int], None] | None = None) -> Record:
+    """Run the trial with the robot runtime over the sim bank (lockstep); record every tick.
 
     Args:
         desc: Robot description.
         backend: HQP backend.
-        seconds: Controller time bound [s] (the default trial finishes at about 41 s).
+        seconds: Controller time bound [s] (the run also ends with the script).
         script: Trial script (None: the default trial).
-        record: Keep the per-tick figures and inputs (memory grows with the run); False keeps
-            only counts (the memory run: its RSS must show the robot's, not the bench's).
+        record: Keep the per-tick figures and the replay inputs (memory grows with the run);
+            False keeps only counts (the memory run: its RSS must show the robot's, not the
+            bench's).
         wall_limit_s: Stop after this wall time [s] (None: no limit).
         on_tick: Called as ``on_tick(tick)`` after each tick (memory sampling).
     """
-    trial = make_trial(desc, backend, script)
-    rec_ctrl = _RecordingController(trial.controller, keep_inputs=record)
-    trial.controller = rec_ctrl  # type: ignore[assignment]
-    rec = Record(backend)
+    rt = RobotRuntime(_config(backend, script, desc), desc)
+    rec = Record(backend, script)
     stop = threading.Event()
-    with sim_bank_thread(desc) as sim:
-        buses = sim.driver_buses
-        drv = ActuatorDriver(desc, buses, silence_timeout_s=1.0)
-        bus = _TimedBus(drv)
-
-        def handler(tick: int, t_s: float, state: JointState, imu: ImuSample,
-                    timer: StageTimer) -> JointCommand:
-            tap = _TimerTap(timer)
-            if record:
-                rec.readings.append((tick, t_s, state.copy(), imu.copy()))
-            rec_ctrl.out = None
-            t0 = _perf()
-            cmd = trial(tick, t_s, state, imu, tap)  # type: ignore[arg-type]
-            dt = _perf() - t0
-            out = rec_ctrl.out
-            if out is not None and trial.fault is None:
-                rec.ticks += 1
-                if not record:
-                    return cmd  # the memory run keeps nothing per tick
-                rec.phase.append(rec_ctrl.inputs_phase)
-                rec.estimate_s.append(tap.current.get("estimate", 0.0))
-                rec.control_s.append(tap.current.get("control", 0.0))
-                rec.model_s.append(out.times_s["model"])
-                rec.build_s.append(out.times_s["build"])
-                rec.solve_s.append(out.times_s["solve"])
-                rec.tick_s.append(dt)  # + send, added after the send below
-                rec.receive_s.append(bus.receive_s)
-                if record and rec_ctrl.inputs is not None:
-                    rec.compute_inputs.append(rec_ctrl.inputs)
-            return cmd
-
-        def after_tick(tick: int, t: float, timer: StageTimer) -> None:
-            if rec.tick_s and len(rec.tick_s) == len(rec.phase):
-                rec.tick_s[-1] += bus.send_s
-            if on_tick is not None:
-                on_tick(tick)
-            if wall_limit_s is not None and _perf() - t_start > wall_limit_s:
-                stop.set()
-            if trial.finished.is_set():
-                stop.set()
-
-        loop = ControlLoop(bus, handler, RATE_HZ, pacing="bus", receive_timeout_s=2.0,
-                           after_tick=after_tick)
-        st, imu = drv.receive(timeout_s=1.0)
-        drv.send(JointCommand.damping(desc.n_joints))
-        drv.enable(timeout_s=2.0)
-        st, imu = drv.receive(timeout_s=1.0)
-        trial.warmup(st.copy(), imu.copy())
-        t_start = _perf()
-        loop.run(seconds, stop)
-        rec.wall_s = _perf() - t_start
-        rec.sim_s = loop.t_s
-        drv.send_stop()
-    s = trial.summary()
-    rec.summary = {"phases": [p["phase"] for p in s["phases"]],
-                   "trial_finished": s["trial_finished"], "controller_fault": s["controller_fault"],
-                   "faults": [e for e in s["events"] if e["kind"] == "fault"],
-                   "fallback_solves": s["fallback_solves"],
-                   "degraded_ticks": s["degraded_ticks"],
-                   "caps_lifted_ticks": s["caps_lifted_ticks"],
-                   "warnings": [e for e in s["events"] if e["kind"] == "warning"],
-                   "max_abs_tau_ratio": s["max_abs_tau_ratio"],
-                   "level_status_counts": s["level_status_counts"]}
+    col = _Collector(rt, rec, keep=record, keep_inputs=record, stop=stop,
+                     wall_limit_s=wall_limit_s, on_tick=on_tick)
+    try:
+        rt.start()
+        threads0, cpu0, loop0 = cpu_by_thread(), process_cpu_s(), time.thread_time()
+        col.begin()
+        t0 = _perf()
+        rt.run(seconds, stop=stop, on_record=col)
+        rec.wall_s = _perf() - t0
+        rec.loop_cpu_s = time.thread_time() - loop0
+        rec.cpu_s = process_cpu_s() - cpu0
+        rec.cpu_by_thread_s = cpu_delta(threads0, cpu_by_thread())  # the sim thread still runs
+    finally:
+        s = rt.stop()
+    rec.sim_s = float(s["controller_time_s"])
+    rec.summary = _trial_summary(s)
     return rec
 
 
 def closed_loop_figures(rec: Record) -> dict[str, Any]:
-    """Per-phase figures of a closed-loop run."""
-    ctrl = np.add(np.add(rec.model_s, rec.build_s), rec.solve_s)
+    """Per-phase figures of a closed-loop run, its CPU time and real-time factors."""
+    c = rec.columns
+    ctrl = np.add(np.add(c["model"], c["build"]), c["solve"])
     return {
-        "sim_s": rec.sim_s, "wall_s": rec.wall_s,
+        "sim_s": rec.sim_s, "wall_s": rec.wall_s, "cpu_s": rec.cpu_s,
+        "loop_thread_cpu_s": rec.loop_cpu_s, "cpu_by_thread_s": rec.cpu_by_thread_s,
         "real_time_factor": rec.sim_s / rec.wall_s if rec.wall_s > 0 else None,
+        "real_time_factor_cpu": rec.sim_s / rec.cpu_s if rec.cpu_s > 0 else None,
+        "cpu_per_wall": rec.cpu_s / rec.wall_s if rec.wall_s > 0 else None,
         "trial": rec.summary,
-        "phases": by_phase(rec.phase, {
-            "estimate": rec.estimate_s, "model": rec.model_s, "build": rec.build_s,
-            "solve": rec.solve_s, "controller": ctrl, "control": rec.control_s,
-            "tick": rec.tick_s, "receive": rec.receive_s}),
+        "phases": by_phase(rec.phase, {**{k: c[k] for k in COLUMNS}, "controller": ctrl}),
     }
 
 
@@ -303,9 +292,9 @@ def closed_loop_figures(rec: Record) -> dict[str, Any]:
 
 def replay_controller(desc: RobotDescription, rec: Record, backend: str) -> dict[str, Any]:
     """Replay the recorded (q, v, targets) through a fresh controller (no sim thread)."""
-    trial = make_trial(desc, backend, ())
-    ctrl = trial.controller
-    warm = WholeBodyController(trial.rm, RATE_HZ, backend=backend)
+    rm = build_model(desc)
+    ctrl = WholeBodyController(rm, RATE_HZ, backend=backend)
+    warm = WholeBodyController(rm, RATE_HZ, backend=backend)
     for q, v, tg in rec.compute_inputs[:50]:  # first-call costs (imports, allocations)
         warm.compute(q, v, tg)
     n = len(rec.compute_inputs)
@@ -330,57 +319,38 @@ def replay_controller(desc: RobotDescription, rec: Record, backend: str) -> dict
             "level_status_counts": status, "phases": figs}
 
 
-class _NullTimer:
-    def __init__(self) -> None:
-        self.current: dict[str, float] = {}
-
-    def record(self, stage: str, seconds: float) -> None:
-        self.current[stage] = self.current.get(stage, 0.0) + seconds
-
-
 def replay_tick(desc: RobotDescription, rec: Record, backend: str) -> dict[str, Any]:
-    """Replay the recorded bus readings through a fresh WbcTrial, no sim thread.
+    """Replay the recorded bus readings through a fresh robot runtime, no sim thread.
 
-    Estimator, phases, controller, command and supervisor: the whole tick without bus I/O.
+    The runtime's actuators are a :class:`ReplayActuatorBus`: estimator, supervisor, phases,
+    controller and command run as in the closed loop, without bus I/O, ticks back to back.
     """
-    trial = make_trial(desc, backend, None)
-    rec_ctrl = _RecordingController(trial.controller, keep_inputs=False)
-    trial.controller = rec_ctrl  # type: ignore[assignment]
-    if rec.readings:
-        _, _, st0, imu0 = rec.readings[0]
-        trial.warmup(st0, imu0)
-    phase: list[str] = []
-    est: list[float] = []
-    ctl: list[float] = []
-    tick: list[float] = []
-    mdl: list[float] = []
-    bld: list[float] = []
-    slv: list[float] = []
-    for k, t, st, imu in rec.readings:
-        tm = _NullTimer()
-        rec_ctrl.out = None
-        t0 = _perf()
-        trial(k, t, st, imu, tm)  # type: ignore[arg-type]
-        dt = _perf() - t0
-        out = rec_ctrl.out
-        if out is None or trial.fault is not None:
-            continue
-        phase.append(rec_ctrl.inputs_phase)
-        est.append(tm.current.get("estimate", 0.0))
-        ctl.append(tm.current.get("control", 0.0))
-        tick.append(dt)
-        mdl.append(out.times_s["model"])
-        bld.append(out.times_s["build"])
-        slv.append(out.times_s["solve"])
-    ctrl = np.add(np.add(mdl, bld), slv)
-    s = trial.summary()
-    return {"recorded_with": rec.backend, "ticks": len(tick),
+    if not rec.readings:
+        return {"recorded_with": rec.backend, "ticks": 0, "skipped": "no readings recorded"}
+    # start() takes one reading before the first tick (warm-up): give it the first tick's, so
+    # that tick k sees reading k as in the recording
+    bus = ReplayActuatorBus([rec.readings[0], *rec.readings])
+    # pace "bus": the readings are all there, nothing to wait for between ticks
+    cfg = _config(backend, rec.script, desc, sim=False, interface="socketcan", pace="bus")
+    rt = RobotRuntime(cfg, desc, bus=bus)
+    out = Record(backend, rec.script)
+    col = _Collector(rt, out, keep=True, keep_inputs=False)
+    try:
+        rt.start()
+        col.begin()
+        rt.run(len(rec.readings) / RATE_HZ, on_record=col)
+    finally:
+        s = rt.stop()
+    c = out.columns
+    ctrl = np.add(np.add(c["model"], c["build"]), c["solve"])
+    return {"recorded_with": rec.backend, "ticks": len(out.phase),
             "same_phases_as_recording": [p["phase"] for p in s["phases"]]
             == rec.summary.get("phases"),
-            "controller_fault": s["controller_fault"],
-            "phases": by_phase(phase, {"estimate": est, "model": mdl, "build": bld,
-                                       "solve": slv, "controller": ctrl, "control": ctl,
-                                       "tick": tick})}
+            "controller_fault": s["controller_fault"], "safety_latched": s["safety_latched"],
+            "phases": by_phase(out.phase, {
+                "estimate": c["estimate"], "supervise": c["supervise"], "model": c["model"],
+                "build": c["build"], "solve": c["solve"], "controller": ctrl,
+                "control": c["control"], "tick": c["tick"]})}
 
 
 # --------------------------------------------------------------------------------------------
@@ -470,12 +440,12 @@ def rss_mb() -> float:
 
 
 def memory_run(desc: RobotDescription, backend: str, minutes: float) -> dict[str, Any]:
-    """Run the trial repeatedly, closed over the sim bank, for ``minutes`` of wall time.
+    """Run the trial repeatedly with the robot runtime over the sim bank, ``minutes`` of wall.
 
     The resident set size is sampled every 2 s; nothing per tick is kept.
     """
-    cfg_script = tuple(s for s in default_script(PhaseConfig()) if s.request != "done")
-    script = cfg_script * 1000
+    steps = tuple(s for s in default_script(PhaseConfig()) if s.request is not None)
+    script = steps * 1000  # no end step: the trial repeats until the wall limit
     samples: list[tuple[float, float]] = []
     t0 = _perf()
     last = [t0 - 10.0]
@@ -498,7 +468,8 @@ def memory_run(desc: RobotDescription, backend: str, minutes: float) -> dict[str
     slope = (float(np.polyfit(ts[keep] / 60.0, mb[keep], 1)[0])
              if int(keep.sum()) >= 3 else None)
     return {"backend": backend, "minutes": minutes, "wall_s": rec.wall_s, "sim_s": rec.sim_s,
-            "ticks": rec.ticks, "phases_visited": sorted(set(rec.summary.get("phases", []))),
+            "cpu_s": rec.cpu_s, "ticks": rec.ticks,
+            "phases_visited": sorted(set(rec.summary.get("phases", []))),
             "controller_fault": rec.summary.get("controller_fault"),
             "faults": rec.summary.get("faults"),
             "rss_start_MB": start, "rss_end_MB": end, "rss_max_MB": float(mb.max()),
@@ -532,20 +503,63 @@ def _meets(s: dict[str, Any] | None, target: dict[str, float]) -> bool | None:
     return bool(s["median_ms"] <= target["median_ms"] and s["p99_ms"] <= target["p99_ms"])
 
 
-def _fmt(s: dict[str, Any]) -> str:
-    if s.get("median_ms") is None:
-        return "      -      "
-    return f"{s['median_ms']:.3f}/{s['p99_ms']:.3f}/{s['max_ms']:.2f}"
+def _num(x: float | None, fmt: str) -> str:
+    return "-" if x is None else format(x, fmt)
 
 
-def print_table(title: str, figs: dict[str, Any], cols: Sequence[str]) -> None:
-    """Print one per-phase table (median/p99/max ms)."""
-    sys.stdout.write(f"\n{title}\n{'phase':22s} {'ticks':>6s} "
-                     + " ".join(f"{c:>20s}" for c in cols) + "\n")
-    for p in PHASES:
-        e = figs[p]
-        sys.stdout.write(f"{p:22s} {e['ticks']:6d} "
-                         + " ".join(f"{_fmt(e[c]):>20s}" for c in cols) + "\n")
+def phase_table(title: str, figs: dict[str, Any], cols: Sequence[str]) -> str:
+    """One per-phase table (median/p99/max ms) under ``title``."""
+    rows = [[p, figs[p]["ticks"], *(fmt_stats(figs[p][c]) for c in cols)] for p in PHASES]
+    return f"\n{title}\n" + format_table(["phase", "ticks", *cols], rows)
+
+
+def closed_loop_line(f: dict[str, Any]) -> str:
+    """Controller time, wall and CPU time and the real-time factors of a closed-loop run."""
+    threads = ", ".join(f"{k} {v:.1f} s" for k, v in
+                        sorted(f["cpu_by_thread_s"].items(), key=lambda kv: -kv[1])
+                        if v >= 0.05)
+    return (f"sim {f['sim_s']:.2f} s in {f['wall_s']:.2f} s wall and {f['cpu_s']:.2f} s CPU of "
+            f"this process ({threads}); real-time factor "
+            f"{_num(f['real_time_factor'], '.2f')} (wall), "
+            f"{_num(f['real_time_factor_cpu'], '.2f')} (CPU); CPU/wall "
+            f"{_num(f['cpu_per_wall'], '.2f')}; "
+            f"exit {f['trial']['exit_reason']!r}, fault {f['trial']['controller_fault']}, "
+            f"max |τ|/τ̄ {f['trial']['max_abs_tau_ratio']:.3f}")
+
+
+def report(res: dict[str, Any]) -> str:
+    """The human-readable tables of :func:`run`'s figures."""
+    y0, y1 = res["yardstick"]["start"], res["yardstick"]["end"]
+    lines = [f"bench_wbc {res['date']}, {res['machine']}, python {res['python']}, load "
+             f"{res['loadavg_start']} -> {res['loadavg_end']}",
+             f"{fmt_yardstick(y0)} [start]", f"{fmt_yardstick(y1)} [end]"]
+    for b, f in res["closed_loop"].items():
+        lines.append(phase_table(f"closed loop, {b} (median/p99/max ms; sim thread competing)",
+                                 f["phases"], ("estimate", "model", "build", "solve",
+                                               "controller", "tick", "loop_cpu")))
+        lines.append(closed_loop_line(f))
+    for b, f in res["replay"].items():
+        lines.append(phase_table(f"controller replay, {b} (recorded with {f['recorded_with']})",
+                                 f["phases"], ("model", "build", "solve", "controller",
+                                               "compute", "compute_cpu")))
+    for b, f in res["replay_tick"].items():
+        if "phases" not in f:
+            lines.append(f"\nwhole-tick replay, {b}: {f.get('skipped')}")
+            continue
+        lines.append(phase_table(f"whole-tick replay, {b} (same phases as the recording: "
+                                 f"{f['same_phases_as_recording']})", f["phases"],
+                                 ("estimate", "controller", "control", "tick")))
+    lines.append(f"\nTSID: {json.dumps(res['tsid'])}")
+    m = res["memory"]
+    lines.append(f"memory ({m['minutes']} min, {m['backend']}): start {m['rss_start_MB']:.0f} "
+                 f"MB, end {m['rss_end_MB']:.0f} MB, max {m['rss_max_MB']:.0f} MB, growth "
+                 f"{_num(m['growth_MB_per_min'], '+.3f')} MB/min ({m['ticks']} ticks, "
+                 f"{m['sim_s']:.1f} s sim in {m['wall_s']:.1f} s wall, fault "
+                 f"{m['controller_fault']})")
+    lines.append(f"verdict: {json.dumps(res['verdict'])}")
+    lines.append(f"times in yardstick units: divide by {y0['min_ms']:.2f} ms (start) / "
+                 f"{y1['min_ms']:.2f} ms (end)")
+    return "\n".join(lines)
 
 
 def run(seconds: float, backends: Sequence[str], minutes: float, tsid_ticks: int,
@@ -556,8 +570,9 @@ def run(seconds: float, backends: Sequence[str], minutes: float, tsid_ticks: int
     res: dict[str, Any] = {
         "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
         "machine": MACHINE, "cpus": os.cpu_count(), "python": platform.python_version(),
-        "loadavg_start": list(os.getloadavg()), "rate_hz": RATE_HZ, "trial_seconds": seconds,
+        "loadavg_start": loadavg(), "rate_hz": RATE_HZ, "trial_seconds": seconds,
         "targets_ms": TARGETS_MS, "default_backend": _default_backend(),
+        "yardstick": {"start": yardstick()},
     }
     recs: dict[str, Record] = {}
     res["closed_loop"] = {}
@@ -580,7 +595,8 @@ def run(seconds: float, backends: Sequence[str], minutes: float, tsid_ticks: int
     gc.collect()
     res["memory"] = {"rss_bench_start_MB": rss_start,
                      **memory_run(desc, memory_backend, minutes)}
-    res["loadavg_end"] = list(os.getloadavg())
+    res["yardstick"]["end"] = yardstick()
+    res["loadavg_end"] = loadavg()
     return res
 
 
@@ -592,47 +608,51 @@ def _default_backend() -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit code."""
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=TRIAL_S,
-                    help="controller time of each closed-loop trial run [s] (default: the "
-                         "whole trial)")
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=None,
+                    help=f"controller time of each closed-loop trial run [s] (default "
+                         f"{TRIAL_S:g}: the whole trial; --quick: {QUICK['seconds']:g})")
     ap.add_argument("--backends", default=",".join(BACKENDS),
                     help="comma-separated HQP backends (the first one's recording is replayed)")
-    ap.add_argument("--minutes", type=float, default=0.5,
-                    help="wall time of the memory run [min] (the target is stated for 10)")
-    ap.add_argument("--memory-backend", default="daqp")
-    ap.add_argument("--tsid-ticks", type=int, default=2000)
+    ap.add_argument("--minutes", type=float, default=None,
+                    help=f"wall time of the memory run [min] (default 0.5; --quick: "
+                         f"{QUICK['minutes']:g}; the target is stated for 10)")
+    ap.add_argument("--memory-backend", default="daqp", help="HQP backend of the memory run")
+    ap.add_argument("--tsid-ticks", type=int, default=None,
+                    help=f"TSID ticks timed (default 2000; --quick: {QUICK['tsid_ticks']})")
+    ap.add_argument("--quick", action="store_true",
+                    help="every part short (a few seconds of trial, a few seconds of memory "
+                         "run): a smoke run whose figures are not the reference")
     ap.add_argument("--json", action="store_true", help="figures as one JSON object, last line")
+    ap.add_argument("--out", type=Path, default=None,
+                    help="also append the figures as one JSON line to this file (e.g. "
+                         "out/bench_wbc.jsonl: one line per run, runs of different days "
+                         "side by side)")
     args = ap.parse_args(argv)
+    seconds = args.seconds if args.seconds is not None else (
+        QUICK["seconds"] if args.quick else TRIAL_S)
+    minutes = args.minutes if args.minutes is not None else (
+        QUICK["minutes"] if args.quick else 0.5)
+    tsid_ticks = args.tsid_ticks if args.tsid_ticks is not None else int(
+        QUICK["tsid_ticks"] if args.quick else 2000)
     backends = [b.strip() for b in args.backends.split(",") if b.strip()]
     for b in backends:
         if b not in BACKENDS:
             ap.error(f"--backends: unknown backend {b!r} (one of {', '.join(BACKENDS)})")
-    if args.seconds <= 0 or args.minutes < 0:
-        ap.error("--seconds must be > 0 and --minutes ≥ 0")
+    if not backends:
+        ap.error("--backends: at least one")
+    if args.memory_backend not in BACKENDS:
+        ap.error(f"--memory-backend: unknown backend {args.memory_backend!r}")
+    if not seconds > 0 or not minutes >= 0 or tsid_ticks < 1:
+        ap.error("--seconds must be > 0, --minutes ≥ 0 and --tsid-ticks ≥ 1")
     logging.basicConfig(level=logging.WARNING)
-    res = run(args.seconds, backends, args.minutes, args.tsid_ticks, args.memory_backend)
+    res = run(seconds, backends, minutes, tsid_ticks, args.memory_backend)
     if not args.json or sys.stdout.isatty():
-        for b, f in res["closed_loop"].items():
-            print_table(f"closed loop, {b} (median/p99/max ms; sim thread competing)",
-                        f["phases"], ("estimate", "model", "build", "solve", "controller",
-                                      "tick"))
-        for b, f in res["replay"].items():
-            print_table(f"controller replay, {b} (recorded with {f['recorded_with']})",
-                        f["phases"], ("model", "build", "solve", "controller", "compute",
-                                      "compute_cpu"))
-        for b, f in res["replay_tick"].items():
-            print_table(f"whole-tick replay, {b}", f["phases"],
-                        ("estimate", "controller", "control", "tick"))
-        sys.stdout.write(f"\nTSID: {json.dumps(res['tsid'])}\n")
-        m = res["memory"]
-        sys.stdout.write(f"memory ({m['minutes']} min, {m['backend']}): start "
-                         f"{m['rss_start_MB']:.0f} MB, end {m['rss_end_MB']:.0f} MB, "
-                         f"max {m['rss_max_MB']:.0f} MB, "
-                         f"growth {m['growth_MB_per_min']} MB/min\n")
-        sys.stdout.write(f"verdict: {json.dumps(res['verdict'])}\n")
+        sys.stdout.write(report(res) + "\n")
+    if args.out is not None:
+        write_json_line(res, args.out)
     if args.json:
-        sys.stdout.write(json.dumps(res) + "\n")
+        write_json_line(res)
     return 0
 
 

@@ -1,14 +1,17 @@
 """Plot the whole-body-control trials closed over CAN with the sim bank (docs/trials.md).
 
-Run ``.venv/bin/python tools/trial_plots.py`` (writes the figures, prints the numbers) or
+Run ``.venv/bin/python tools/trial_plots.py`` (writes the figures under ``out/trial_plots/``,
+prints the numbers; ``--out DIR`` writes them to ``DIR``, e.g. ``docs/figures``) or
 ``... --json`` (the same numbers as one JSON object on the last line); ``--quick`` shortens
 every run (for tests; the figures then show only the first phases and a short push).
 
-Every run is the real closed loop: :class:`wbc.trial.WbcTrial` (estimator -> phases -> HQP ->
-command) talks to the MuJoCo :class:`hal.sim.bank.SimBank` over in-process python-can virtual
-buses in lockstep (the bus paces the loop, deterministic). The controller sees only the CAN
-frames; the sim's ground truth (base pose, foot and prong-tip positions, push force) is read
-between ticks, while the bank waits for the next command set, and only recorded for plotting.
+Every run is the robot process as ``deploy/run_robot --sim`` composes it,
+:class:`deploy.runtime.RobotRuntime` (driver -> estimator -> supervisor -> phases -> HQP ->
+command), talking to the MuJoCo :class:`hal.sim.bank.SimBank` over in-process python-can
+virtual buses in lockstep (the bus paces the loop, deterministic); no SUF worker runs in the
+loop. The controller sees only the CAN frames; the sim's ground truth (base pose, foot and
+prong-tip positions, push force, contact forces) is read between ticks through the runtime's
+``truth`` probe, while the bank waits for the next command set, and only recorded for plotting.
 
 1. ``full``: the default script (stand, lower onto the prongs, free the front legs, place them,
    lean right and free the left legs, place them, rise, stand) -> ``trial_phases.png``: base
@@ -26,13 +29,10 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
 import logging
 import os
 import platform
 import sys
-import threading
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -49,14 +49,19 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import numpy.typing as npt  # noqa: E402
 
+from deploy.runtime import RobotRuntime, RuntimeConfig  # noqa: E402
+from deploy.tick import TickRecord  # noqa: E402
 from hal.description import RobotDescription, load_description  # noqa: E402
-from hal.driver import ActuatorDriver  # noqa: E402
-from hal.sim.bank import BankConfig, PushProfile  # noqa: E402
-from hal.sim.inprocess import sim_bank_thread  # noqa: E402
-from hal.types import ImuSample, JointCommand, JointState  # noqa: E402
-from wbc.loop import ControlLoop, StageTimer  # noqa: E402
-from wbc.phases import Phase  # noqa: E402
-from wbc.trial import ScriptStep, WbcTrial  # noqa: E402
+from hal.sim.bank import BankConfig, PushProfile, SimBank  # noqa: E402
+from tools.bench_common import (  # noqa: E402
+    OUT,
+    fmt_yardstick,
+    loadavg,
+    write_json_line,
+    yardstick,
+)
+from wbc.phases import Phase, Request  # noqa: E402
+from wbc.script import ScriptStep  # noqa: E402
 
 FloatArray = npt.NDArray[np.float64]
 log = logging.getLogger("trial_plots")
@@ -89,17 +94,16 @@ class RunSpec:
 
     Attributes:
         name: Label of the run.
-        seconds: Controller time bound [s].
+        seconds: Controller time bound [s]; a script's end step (``request=None``) ends the run
+            earlier.
         script: Trial script (None: the default script; empty: stand only).
         push: Push on the base, or None.
-        stop_when_finished: End the run when the script has run to its ``done`` step.
     """
 
     name: str
     seconds: float
     script: tuple[ScriptStep, ...] | None
     push: PushProfile | None = None
-    stop_when_finished: bool = False
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.seconds) and self.seconds > 0.0):
@@ -113,7 +117,7 @@ class TrialRecord:
     Attributes:
         spec: What was run.
         t_s: Sim time of the tick's state [s] (the push profile's clock).
-        phase: Controller phase after the tick.
+        phase: Controller phase after the tick's phase stage.
         base_pos_m: Base position, world [m], ground truth (N, 3).
         foot_clearance_m: Lowest point of each foot sphere above the floor, world z [m].
         prong_clearance_m: Lowest point of each prong tip above the floor, world z [m].
@@ -122,7 +126,7 @@ class TrialRecord:
         push_N: Push force on the base, world [N] (N, 3).
         prong_force_x_N: Sum of the ground's x-force on the prongs, world [N] (ground truth).
         foot_force_x_N: Sum of the ground's x-force on the feet, world [N] (ground truth).
-        summary: :meth:`WbcTrial.summary` at the end.
+        summary: The runtime's summary (:meth:`RobotRuntime.stop`).
         counters: The bank's counters at the end (cone violations, saturation...).
         wall_s: Wall time of the loop [s].
     """
@@ -152,64 +156,69 @@ class TrialRecord:
                 "foot_force_x_N": np.asarray(self.foot_force_x_N)}
 
 
+class _Truth:
+    """The sim's ground truth of one tick, read while the bank waits for this tick's commands."""
+
+    def __init__(self, bank: SimBank, desc: RobotDescription) -> None:
+        self.bank = bank
+        self.feet = bank.index.foot_contact_site_ids
+        self.prongs = bank.index.prong_site_ids
+        self.r_foot = desc.foot_radius_m
+        self.prong_r = {p.name: p.tip_radius_m for p in desc.prongs}
+
+    def __call__(self, tick: int, t_s: float) -> dict[str, Any]:
+        bank = self.bank
+        site = bank.data.site_xpos
+        forces = bank.contact_forces()
+        return {
+            "t_s": float(bank.t_s),
+            "base_pos_m": bank.q_pin()[:3].copy(),
+            "feet": {f: float(site[s][2]) - self.r_foot for f, s in self.feet.items()},
+            "prongs": {p: float(site[s][2]) - self.prong_r[p] for p, s in self.prongs.items()},
+            "push_N": bank.push_force_N().copy(),
+            "prong_force_x_N": float(sum(forces[p][0] for p in self.prongs)),
+            "foot_force_x_N": float(sum(forces[f][0] for f in self.feet)),
+        }
+
+
 def run_closed_loop(desc: RobotDescription, spec: RunSpec) -> TrialRecord:
-    """Run ``spec`` closed over CAN with the sim bank in lockstep; record every tick."""
-    trial = WbcTrial(desc, RATE_HZ, script=spec.script)
+    """Run ``spec`` with the robot runtime over the sim bank in lockstep; record every tick."""
+    cfg = RuntimeConfig(robot=str(desc.source), script=spec.script,
+                        bank=BankConfig(push=spec.push), rate_hz=RATE_HZ, suf_rate_hz=0.0,
+                        silence_timeout_s=1.0)
+    rt = RobotRuntime(cfg, desc)
     rec = TrialRecord(spec)
     knee = desc.joint_index(KNEE)
-    r_foot = desc.foot_radius_m
-    prong_r = {p.name: p.tip_radius_m for p in desc.prongs}
-    stop = threading.Event()
-    with sim_bank_thread(desc, BankConfig(push=spec.push)) as sim:
-        bank, buses = sim.bank, sim.driver_buses
-        feet = bank.index.foot_contact_site_ids
-        prongs = bank.index.prong_site_ids
-        rec.foot_clearance_m = {f: [] for f in feet}
-        rec.prong_clearance_m = {p: [] for p in prongs}
-        drv = ActuatorDriver(desc, buses, silence_timeout_s=1.0)
-        tau_max = desc.tau_max_Nm
+    tau_max = desc.tau_max_Nm
 
-        def handler(tick: int, t_s: float, state: JointState, imu: ImuSample,
-                    timer: StageTimer) -> JointCommand:
-            # the bank waits for this tick's commands: its state is the one ``state`` reports
-            rec.t_s.append(float(bank.t_s))
-            rec.base_pos_m.append(bank.q_pin()[:3].copy())
-            site = bank.data.site_xpos
-            for f, s in feet.items():
-                rec.foot_clearance_m[f].append(float(site[s][2]) - r_foot)
-            for p, s in prongs.items():
-                rec.prong_clearance_m[p].append(float(site[s][2]) - prong_r[p])
-            rec.knee_tau_Nm.append(float(state.tau[knee]))
-            rec.push_N.append(bank.push_force_N().copy())
-            forces = bank.contact_forces()
-            rec.prong_force_x_N.append(float(sum(forces[p][0] for p in prongs)))
-            rec.foot_force_x_N.append(float(sum(forces[f][0] for f in feet)))
-            last = trial.last
-            cmd = trial(tick, t_s, state, imu, timer)
-            out = trial.last
-            fresh = out is not None and out is not last and trial.fault is None
-            rec.tau_ratio_cmd.append(float(np.max(np.abs(out.tau_Nm) / tau_max))
-                                     if fresh and out is not None else float("nan"))
-            rec.phase.append(trial.phases.phase.value)
-            return cmd
+    def on_record(r: TickRecord) -> None:
+        truth = r.truth
+        assert isinstance(truth, dict)
+        rec.t_s.append(truth["t_s"])
+        rec.base_pos_m.append(truth["base_pos_m"])
+        for f, z in truth["feet"].items():
+            rec.foot_clearance_m.setdefault(f, []).append(z)
+        for p, z in truth["prongs"].items():
+            rec.prong_clearance_m.setdefault(p, []).append(z)
+        rec.push_N.append(truth["push_N"])
+        rec.prong_force_x_N.append(truth["prong_force_x_N"])
+        rec.foot_force_x_N.append(truth["foot_force_x_N"])
+        rec.knee_tau_Nm.append(float(r.state.tau[knee]))  # measured, as sent over CAN
+        out = r.wbc
+        rec.tau_ratio_cmd.append(float(np.max(np.abs(out.tau_Nm) / tau_max))
+                                 if out is not None and not r.safe_path else float("nan"))
+        rec.phase.append(r.phase)
 
-        def after_tick(tick: int, t: float, timer: StageTimer) -> None:
-            if spec.stop_when_finished and trial.finished.is_set():
-                stop.set()
-
-        loop = ControlLoop(drv, handler, RATE_HZ, pacing="bus", receive_timeout_s=2.0,
-                           after_tick=after_tick)
-        st, imu = drv.receive(timeout_s=1.0)
-        drv.send(JointCommand.damping(desc.n_joints))
-        drv.enable(timeout_s=2.0)
-        st, imu = drv.receive(timeout_s=1.0)
-        trial.warmup(st.copy(), imu.copy())
-        t0 = time.perf_counter()
-        loop.run(spec.seconds, stop)
-        rec.wall_s = time.perf_counter() - t0
-        drv.send_stop()
+    try:
+        rt.start()
+        bank = rt.sim_bank
+        if bank is None:
+            raise RuntimeError("the runtime did not start an in-process sim bank")
+        rt.run(spec.seconds, on_record=on_record, truth=_Truth(bank, desc))
         rec.counters = bank.counters.as_dict()
-    rec.summary = trial.summary()
+    finally:
+        rec.summary = rt.stop()
+    rec.wall_s = float(rec.summary.get("wall_s") or 0.0)
     return rec
 
 
@@ -440,7 +449,7 @@ class Options:
     """What :func:`main` runs.
 
     Attributes:
-        out_dir: Directory of the figures.
+        out_dir: Directory of the figures (created).
         quick: Short runs (tests): the full trial stops after the lowering has begun, the
             pushes are short.
         robot: Robot description name or TOML path.
@@ -448,7 +457,7 @@ class Options:
         skip_push: Do not run the push trials.
     """
 
-    out_dir: Path = REPO / "docs" / "figures"
+    out_dir: Path = OUT / "trial_plots"
     quick: bool = False
     robot: str = "anymal_b"
     skip_full: bool = False
@@ -470,7 +479,7 @@ def push_specs(quick: bool) -> tuple[RunSpec, RunSpec]:
         after = 2.0
     stand = RunSpec("standing", sp.end_s + after, script=(), push=sp)
     prongs = RunSpec("prongs", pp.end_s + after,
-                     script=(ScriptStep(Phase.STAND, lower_s, "lower"),), push=pp)
+                     script=(ScriptStep(Phase.STAND, lower_s, Request.LOWER),), push=pp)
     return stand, prongs
 
 
@@ -480,12 +489,12 @@ def main(opts: Options) -> dict[str, Any]:
     out: dict[str, Any] = {
         "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
         "machine": {"platform": platform.platform(), "python": platform.python_version(),
-                    "cpus": os.cpu_count(), "loadavg": list(os.getloadavg())},
+                    "cpus": os.cpu_count(), "loadavg": loadavg(),
+                    "yardstick": yardstick()},
         "quick": opts.quick, "rate_hz": RATE_HZ, "figures": {},
     }
     if not opts.skip_full:
-        spec = RunSpec("full", 3.0 if opts.quick else FULL_TRIAL_S, script=None,
-                       stop_when_finished=True)
+        spec = RunSpec("full", 3.0 if opts.quick else FULL_TRIAL_S, script=None)
         log.info("full trial: up to %.0f s of sim", spec.seconds)
         rec = run_closed_loop(desc, spec)
         out["full"] = full_figures(rec)
@@ -513,6 +522,7 @@ def print_report(res: dict[str, Any]) -> None:
     """Human-readable figures."""
     print(f"trial plots, {res['date']}, {res['machine']['platform']}, "
           f"load {res['machine']['loadavg'][0]:.2f}{' (quick)' if res['quick'] else ''}")
+    print(f"  {fmt_yardstick(res['machine']['yardstick'])} (wall times compare through it)")
     if "full" in res:
         f = res["full"]
         print(f"full trial: {f['sim_s']:.1f} s sim in {f['wall_s']:.0f} s wall, finished "
@@ -539,7 +549,9 @@ def print_report(res: dict[str, Any]) -> None:
 def parse_args(argv: list[str] | None = None) -> tuple[Options, bool]:
     """Command-line arguments -> (options, json output)."""
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--out-dir", type=Path, default=Options.out_dir, help="figure directory")
+    p.add_argument("--out", "--out-dir", dest="out_dir", type=Path, default=Options.out_dir,
+                   help=f"figure directory (default {Options.out_dir.relative_to(REPO)}/; "
+                        f"docs/figures for the figures of docs/trials.md)")
     p.add_argument("--quick", action="store_true", help="short runs (tests)")
     p.add_argument("--robot", default="anymal_b")
     p.add_argument("--only", choices=("full", "push"), default=None, help="run one part only")
@@ -558,7 +570,7 @@ def cli(argv: list[str] | None = None) -> int:
     res = main(opts)
     print_report(res)
     if as_json:
-        print(json.dumps(res))
+        write_json_line(res)
     return 0
 
 

@@ -174,8 +174,10 @@ class RuntimeConfig:
 
     @property
     def pacing(self) -> Literal["bus", "realtime"]:
-        """``pace`` if set; else ``bus`` when the lockstep sim paces the loop (or a replay
-        runs ticks back to back), else ``realtime``."""
+        """The loop's pacing.
+
+        ``pace`` if set; else ``bus`` when the lockstep sim paces the loop, else ``realtime``.
+        """
         if self.pace is not None:
             return self.pace
         return "bus" if self.sim and self.sim_mode == "lockstep" else "realtime"

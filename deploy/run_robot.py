@@ -42,18 +42,27 @@ from deploy.runtime import (  # noqa: E402
 )
 from deploy.telemetry.zenoh_config import DEFAULT_ROBOT_ENDPOINT  # noqa: E402
 from deploy.tick import TickRecord  # noqa: E402
+from hal.exit_codes import (  # noqa: E402
+    EXIT_NO_HARDWARE,
+    EXIT_OK,
+    EXIT_RUNTIME_FAULT,
+    EXIT_SIM_DOWN,
+    EXIT_USAGE,
+)
+from hal.help_format import DefaultsHelpFormatter  # noqa: E402
 from wbc.script import TRIALS  # noqa: E402
 
 log = logging.getLogger("run_robot")
 
-EXIT_OK, EXIT_FAULT, EXIT_CONFIG, EXIT_HARDWARE, EXIT_SIM = 0, 1, 2, 3, 4
+EXIT_FAULT, EXIT_CONFIG, EXIT_HARDWARE, EXIT_SIM = (EXIT_RUNTIME_FAULT, EXIT_USAGE,
+                                                    EXIT_NO_HARDWARE, EXIT_SIM_DOWN)
 EXIT_OF_START_ERROR = {"config": EXIT_CONFIG, "hardware": EXIT_HARDWARE, "sim": EXIT_SIM}
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     """Command-line arguments."""
     p = argparse.ArgumentParser(prog="deploy/run_robot", description=__doc__.split("\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                formatter_class=DefaultsHelpFormatter)
     p.add_argument("--sim", action="store_true", help="run against the simulated bank")
     p.add_argument("--robot", default="anymal_b", help="description name or TOML path")
     p.add_argument("--interface", choices=("virtual", "udp_multicast", "socketcan"),

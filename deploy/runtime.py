@@ -37,7 +37,6 @@ import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any, Literal
 
 import can
@@ -426,9 +425,8 @@ class RobotRuntime:
         cfg = self.config
         try:
             scenario = load_scenario(cfg.scenario)
-            opts = SimpleNamespace(mode=cfg.sim_mode, rate=cfg.rate_hz, physics_dt=0.0005,
-                                   lockstep_timeout=0.5, seed=0)
-            return bank_config_from(opts, scenario, self.pose, self.desc)  # type: ignore[arg-type]
+            return bank_config_from(scenario, self.pose, self.desc, mode=cfg.sim_mode,
+                                    rate_hz=cfg.rate_hz)
         except (ValueError, KeyError, TypeError, OSError) as exc:
             raise StartError("config", f"scenario {cfg.scenario}: {exc}") from exc
 

@@ -11,7 +11,6 @@ in the base frame. Every error names the file, the dotted key, and the expected 
 
 from __future__ import annotations
 
-import math
 import sys
 import tomllib
 import xml.etree.ElementTree as ET
@@ -23,6 +22,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from hal.config_reader import ConfigReader
 from hal.errors import DescriptionError
 
 FloatArray = npt.NDArray[np.float64]
@@ -210,82 +210,6 @@ _PRONG_KEYS = {"name", "attach_position_m", "tip_position_m", "tip_radius_m"}
 _ACTUATOR_KEYS = {f.name for f in ActuatorParams.__dataclass_fields__.values()}
 
 
-class _Reader:
-    """Helpers that check one table and produce errors naming file and dotted key."""
-
-    def __init__(self, source: Path) -> None:
-        self.source = source
-
-    def fail(self, key: str, msg: str) -> DescriptionError:
-        return DescriptionError(f"{self.source}: {key}: {msg}")
-
-    def table(self, data: Mapping[str, Any], key: str, allowed: set[str] | None = None,
-              required: set[str] | None = None) -> Mapping[str, Any]:
-        parts = key.split(".")
-        value: Any = data
-        for p in parts:
-            if not isinstance(value, Mapping) or p not in value:
-                raise self.fail(key, "missing table")
-            value = value[p]
-        if not isinstance(value, Mapping):
-            raise self.fail(key, f"expected a table, got {type(value).__name__}")
-        self.check_keys(value, key, allowed, required)
-        return value
-
-    def check_keys(self, value: Mapping[str, Any], key: str, allowed: set[str] | None,
-                   required: set[str] | None) -> None:
-        if allowed is not None:
-            unknown = sorted(set(value) - allowed)
-            if unknown:
-                raise self.fail(f"{key}.{unknown[0]}" if key else unknown[0],
-                                f"unknown key (allowed: {', '.join(sorted(allowed))})")
-        if required is not None:
-            missing = sorted(required - set(value))
-            if missing:
-                raise self.fail(f"{key}.{missing[0]}" if key else missing[0], "missing key")
-
-    def number(self, tbl: Mapping[str, Any], key: str, where: str, unit: str, *,
-               lo: float | None = None, hi: float | None = None, positive: bool = False) -> float:
-        full = f"{where}.{key}"
-        if key not in tbl:
-            raise self.fail(full, f"missing (a number in {unit})")
-        v = tbl[key]
-        if isinstance(v, bool) or not isinstance(v, int | float):
-            raise self.fail(full, f"expected a number in {unit}, got {v!r}")
-        v = float(v)
-        if not math.isfinite(v):
-            raise self.fail(full, f"must be finite ({unit}), got {v!r}")
-        if positive and v <= 0.0:
-            raise self.fail(full, f"must be > 0 {unit}, got {v!r}")
-        if lo is not None and v < lo:
-            raise self.fail(full, f"must be >= {lo} {unit}, got {v!r}")
-        if hi is not None and v > hi:
-            raise self.fail(full, f"must be <= {hi} {unit}, got {v!r}")
-        return v
-
-    def string(self, tbl: Mapping[str, Any], key: str, where: str) -> str:
-        full = f"{where}.{key}"
-        if key not in tbl:
-            raise self.fail(full, "missing (a string)")
-        v = tbl[key]
-        if not isinstance(v, str) or not v:
-            raise self.fail(full, f"expected a non-empty string, got {v!r}")
-        return v
-
-    def vector(self, tbl: Mapping[str, Any], key: str, where: str, n: int, unit: str) -> FloatArray:
-        full = f"{where}.{key}"
-        if key not in tbl:
-            raise self.fail(full, f"missing ({n} numbers in {unit})")
-        v = tbl[key]
-        if (not isinstance(v, Sequence) or isinstance(v, str) or len(v) != n
-                or any(isinstance(x, bool) or not isinstance(x, int | float) for x in v)):
-            raise self.fail(full, f"expected {n} numbers in {unit}, got {v!r}")
-        arr = np.array(v, dtype=float)
-        if not np.all(np.isfinite(arr)):
-            raise self.fail(full, f"must be finite ({unit}), got {v!r}")
-        return arr
-
-
 def urdf_actuated_joints(urdf_path: Path) -> dict[str, dict[str, float]]:
     """Actuated joints of a URDF with their ``<limit>`` attributes (effort, velocity, ...)."""
     try:
@@ -349,7 +273,7 @@ def load_description(path: str | Path) -> RobotDescription:
 
 def parse_description(data: Mapping[str, Any], source: Path) -> RobotDescription:
     """Validate already-parsed TOML data (see :func:`load_description`)."""
-    r = _Reader(source)
+    r = ConfigReader(DescriptionError, prefix=f"{source}: ")
     r.check_keys(data, "", _TOP_KEYS, _TOP_KEYS - {"actuator"})
     if data["schema_version"] != SCHEMA_VERSION:
         raise r.fail("schema_version", f"expected {SCHEMA_VERSION}, got {data['schema_version']!r}")
@@ -408,7 +332,7 @@ def parse_description(data: Mapping[str, Any], source: Path) -> RobotDescription
         if lim_key is None:
             raise r.fail(f"limits.{j}", "no limits for this joint (add [limits.<joint or suffix>])")
         where = f"limits.{lim_key}"
-        lt = r.table(limits_tbl, lim_key, _LIMIT_KEYS, _LIMIT_KEYS)
+        lt = r.check_keys(limits_tbl[lim_key], where, _LIMIT_KEYS, _LIMIT_KEYS)
         lim = JointLimits(
             tau_max_Nm=r.number(lt, "tau_max_Nm", where, "N·m", positive=True, hi=1000.0),
             dq_max_rad_s=r.number(lt, "dq_max_rad_s", where, "rad/s", positive=True, hi=100.0),
@@ -461,7 +385,7 @@ def parse_description(data: Mapping[str, Any], source: Path) -> RobotDescription
 
     stand = r.table(data, "stand", {"base_height_m", "q_rad"}, {"base_height_m", "q_rad"})
     base_h = r.number(stand, "base_height_m", "stand", "m", positive=True, hi=2.0)
-    q_tbl = r.table(stand, "q_rad", set(order), set(order))
+    q_tbl = r.table(data, "stand.q_rad", set(order), set(order))
     q_stand = np.array([r.number(q_tbl, j, "stand.q_rad", "rad") for j in order])
     for i, j in enumerate(order):
         if not limits[i].q_min_rad <= q_stand[i] <= limits[i].q_max_rad:
@@ -477,15 +401,13 @@ def parse_description(data: Mapping[str, Any], source: Path) -> RobotDescription
     )
 
 
-def _parse_can(r: _Reader, data: Mapping[str, Any], order: Sequence[str]) -> CanSpec:
+def _parse_can(r: ConfigReader, data: Mapping[str, Any], order: Sequence[str]) -> CanSpec:
     can = r.table(data, "can", {"bitrate_bps", "fd", "data_bitrate_bps", "buses"},
                   {"bitrate_bps", "fd", "buses"})
     bitrate = int(r.number(can, "bitrate_bps", "can", "bit/s", lo=10_000, hi=1_000_000))
     data_bitrate = int(r.number(can, "data_bitrate_bps", "can", "bit/s", lo=1_000_000,
                                 hi=8_000_000)) if "data_bitrate_bps" in can else 5_000_000
-    fd = can["fd"]
-    if not isinstance(fd, bool):
-        raise r.fail("can.fd", f"expected true or false, got {fd!r}")
+    fd = r.boolean(can, "fd", "can")
     buses_raw = can["buses"]
     if not isinstance(buses_raw, list) or not buses_raw:
         raise r.fail("can.buses", "expected a non-empty array of tables [[can.buses]]")
@@ -498,9 +420,7 @@ def _parse_can(r: _Reader, data: Mapping[str, Any], order: Sequence[str]) -> Can
             raise r.fail(where, "expected a table")
         r.check_keys(bt, where, {"name", "actuators", "imu"}, {"name"})
         bname = r.string(bt, "name", where)
-        imu = bt.get("imu", False)
-        if not isinstance(imu, bool):
-            raise r.fail(f"{where}.imu", f"expected true or false, got {imu!r}")
+        imu = r.boolean(bt, "imu", where) if "imu" in bt else False
         n_imu += imu
         acts: list[ActuatorMapping] = []
         nodes: set[int] = set()
@@ -514,9 +434,7 @@ def _parse_can(r: _Reader, data: Mapping[str, Any], order: Sequence[str]) -> Can
                 raise r.fail(f"{aw}.joint", f"unknown joint {joint!r}")
             if joint in seen_joints:
                 raise r.fail(f"{aw}.joint", f"joint {joint!r} mapped twice")
-            node = at["node_id"]
-            if isinstance(node, bool) or not isinstance(node, int) or not 1 <= node <= 15:
-                raise r.fail(f"{aw}.node_id", f"expected an integer in 1..15, got {node!r}")
+            node = r.integer(at, "node_id", aw, lo=1, hi=15)
             if node in nodes:
                 raise r.fail(f"{aw}.node_id", f"node id {node} used twice on bus {bname}")
             nodes.add(node)

@@ -4,6 +4,7 @@
 
     HalError (Exception)
      +-- DescriptionError (HalError, ValueError)   bad robot description file
+     +-- SimConfigError (HalError, ValueError)     bad sim bank scenario or initial pose
      +-- ProtocolError (HalError, ValueError)      a value or frame outside the protocol
      |    +-- EncodeRangeError                     a signal value outside its encodable range
      |    +-- MalformedFrameError                  a received frame that cannot be decoded
@@ -25,6 +26,13 @@ class DescriptionError(HalError, ValueError):
     """A robot description file is missing, malformed, or inconsistent with its URDF.
 
     The message names the file, the offending key (dotted path) and the expected unit.
+    """
+
+
+class SimConfigError(HalError, ValueError):
+    """A sim bank configuration (scenario file, initial pose) is invalid.
+
+    The message names the option or file and the offending key (dotted path) with its unit.
     """
 
 

@@ -1246,6 +1246,30 @@ class ConicNB:
         return Solution(STATUSES[code], x, s, z, float(info[1]), int(info[0]))
 
 
+def kernel_cached() -> bool:
+    """Whether numba's on-disk cache holds the compiled kernel for the current source.
+
+    True means :func:`warmup` loads it (≈ 0.2 s) instead of compiling (≈ 15-100 s, with the
+    machine's load). Reads the cache index the way numba does (its source stamp must match);
+    any failure to read it counts as not cached.
+    """
+    return dispatcher_cached(_ipm)
+
+
+def dispatcher_cached(dispatcher: Any) -> bool:
+    """Whether a ``cache=True`` numba function has an entry for its current source on disk."""
+    try:
+        return bool(dispatcher._cache._cache_file._load_index())
+    except (AttributeError, OSError, ValueError, EOFError):
+        return False
+
+
+def cache_dir() -> str:
+    """Folder of numba's on-disk cache for this module (``suf/__pycache__`` when writable)."""
+    path = getattr(getattr(_ipm, "_cache", None), "_cache_path", None)
+    return str(path) if path is not None else "numba's cache directory"
+
+
 def warmup() -> float:
     """Compile (or load from the cache) the kernel; seconds taken (≈ 0 once done)."""
     global _WARM

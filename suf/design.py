@@ -205,7 +205,7 @@ def run_design(out_dir: Path, quick: bool = False, progress: bool = True,
     heights = np.linspace(BOUNDS["b_z"][0], BOUNDS["b_z"][1], 5 if quick else 15)
     optima: dict[str, Any] = {}
     curves: dict[str, Any] = {"b_z": heights.tolist()}
-    fig3: dict[str, DesignPoint] = {}
+    evaluations = 0
     for limits in LIMIT_SETS:
         for prongs in (False, True):
             key = f"{limits}/{'prongs' if prongs else 'no prongs'}"
@@ -217,14 +217,13 @@ def run_design(out_dir: Path, quick: bool = False, progress: bool = True,
                            "suf_exact_N": best.suf_N, "suf_affine_N": aff.suf_N,
                            "worst_direction": best.result.direction.tolist(),
                            "binding": _binding(ev, best)}
-            if limits == "urdf":
-                fig3[key] = best
             curve = []
             for i, z in enumerate(heights):
                 p = _optimise(ev, float(z), max(3, n_grid - 2),
                               f"{key} b_z {i + 1}/{heights.size}" if progress else None)
                 curve.append(p.suf_N if p.ok else 0.0)
             curves[key] = curve
+            evaluations += ev.evaluations
     gains = {}
     for limits in LIMIT_SETS:
         a = np.array(curves[f"{limits}/no prongs"])
@@ -233,6 +232,8 @@ def run_design(out_dir: Path, quick: bool = False, progress: bool = True,
             g = np.where(a > 0, b / a - 1.0, np.nan)
         gains[limits] = {"max_gain": float(np.nanmax(g)),
                          "at_b_z": float(heights[int(np.nanargmax(g))])}
+    fig3 = _fig3_case(n_grid + 2, "Fig. 3 stance" if progress else None)
+    evaluations += fig3.evaluations
     figs = [str(_plot_fig5(curves, heights, out_dir))]
     figs.append(str(_plot_fig3(fig3, out_dir)))
     if rrd:
@@ -245,8 +246,99 @@ def run_design(out_dir: Path, quick: bool = False, progress: bool = True,
     for lim, gn in gains.items():
         lines.append(f"  {lim}: largest prong gain over the height curve "
                      f"{100 * gn['max_gain']:+.1f} % at b_z = {gn['at_b_z']:.3f} m")
-    return {"summary": "\n".join(lines), "optima": optima, "curves": curves, "gains": gains,
-            "figures": figs}
+    lines.append(f"  Fig. 3 stance ({fig3.limits}, x_f {fig3.x_f:.3f} m, y_f {fig3.y_f:.3f} m, "
+                 f"b_z {fig3.b_z:.3f} m): SUF {fig3.no_prongs.suf_N:.1f} N without prongs, "
+                 f"{fig3.prongs.suf_N:.1f} N with ({100 * fig3.gain:+.1f} %)")
+    best_key = max(optima, key=lambda k: optima[k]["suf_exact_N"])
+    real_key = max((k for k in optima if not k.startswith("legs40_armx10")),
+                   key=lambda k: optima[k]["suf_exact_N"])
+    b, br = optima[best_key], optima[real_key]
+    top_gain = max(gains, key=lambda k: gains[k]["max_gain"])
+    what_if = " (what-if)" if best_key.startswith("legs40_armx10") else ""
+    total = (f"Total: {len(optima)} optimal designs ({len(LIMIT_SETS)} torque-limit sets x "
+             f"with/without prongs) from {evaluations} evaluated designs; best {best_key}"
+             f"{what_if}: SUF {b['suf_exact_N']:.1f} N at x_f {b['x_f']:.3f} m, y_f "
+             f"{b['y_f']:.3f} m, b_z {b['b_z']:.3f} m; best with the real arm limits "
+             f"{real_key}: {br['suf_exact_N']:.1f} N; largest prong gain "
+             f"{100 * gains[top_gain]['max_gain']:+.1f} % ({top_gain}, b_z = "
+             f"{gains[top_gain]['at_b_z']:.3f} m)")
+    lines.append(total)
+    fig3_json = {"limits": fig3.limits, "x_f": fig3.x_f, "y_f": fig3.y_f, "b_z": fig3.b_z,
+                 "suf_no_prongs_N": fig3.no_prongs.suf_N, "suf_prongs_N": fig3.prongs.suf_N,
+                 "binding_no_prongs": fig3.binding_no_prongs,
+                 "binding_prongs": fig3.binding_prongs}
+    return {"summary": "\n".join(lines), "total": total, "n_evaluations": evaluations,
+            "best": {"design": best_key, **b}, "optima": optima, "curves": curves,
+            "gains": gains, "fig3": fig3_json, "figures": figs}
+
+
+@dataclass
+class Fig3Case:
+    """One stance seen with and without prongs (same q): where the prongs change the RFP.
+
+    Attributes:
+        limits: Torque-limit set (see :data:`LIMIT_SETS`).
+        x_f, y_f, b_z: The stance [m].
+        no_prongs: SUF at q on the four feet.
+        prongs: SUF at the same q on the four feet and both prongs.
+        evaluations: Designs evaluated to find it.
+        binding_no_prongs, binding_prongs: What limits the SUF in each (see ``_binding``).
+    """
+
+    limits: str
+    x_f: float
+    y_f: float
+    b_z: float
+    no_prongs: DesignPoint
+    prongs: DesignPoint
+    evaluations: int
+    binding_no_prongs: str = ""
+    binding_prongs: str = ""
+
+    @property
+    def gain(self) -> float:
+        """SUF with prongs / without − 1 (0 if the SUF without prongs is 0)."""
+        n = self.no_prongs.suf_N
+        return self.prongs.suf_N / n - 1.0 if n > 0 else 0.0
+
+
+FIG3_LIMITS = "legs40"
+"""Fig. 3's torque limits: the description's 40 N·m legs, arm URDF (where legs can bind)."""
+
+
+def _fig3_case(n_grid: int, progress: str | None) -> Fig3Case:
+    """The stance at the lowest base height where adding the prongs raises the SUF most.
+
+    With the URDF limits the Kinova wrist caps the SUF at every design, so the two RFPs of the
+    paper's Fig. 3 would look the same; with 40 N·m legs at a low base height the leg torques
+    bind and the prongs carry part of the load. Feet on an ``n_grid`` × ``n_grid`` grid of the
+    design box, b_z = its lower bound; both SUFs at the same configuration.
+    """
+    ev_p = DesignEvaluator(True, FIG3_LIMITS)
+    ev_n = DesignEvaluator(False, FIG3_LIMITS)
+    b_z = BOUNDS["b_z"][0]
+    best: Fig3Case | None = None
+    xs = np.linspace(*BOUNDS["x_f"], n_grid)
+    ys = np.linspace(*BOUNDS["y_f"], n_grid)
+    for x in xs:
+        for y in ys:
+            p = ev_p.evaluate(float(x), float(y), b_z)
+            if not p.ok:
+                continue
+            r = ev_n.solver.solve(ev_n.builder(b_z).build(p.q))
+            n = DesignPoint(p.x_f, p.y_f, b_z, r.suf_N, True, p.q, r)
+            case = Fig3Case(FIG3_LIMITS, p.x_f, p.y_f, b_z, n, p, 0)
+            if best is None or case.gain > best.gain:
+                best = case
+    if best is None:
+        raise RuntimeError(f"Fig. 3: no reachable stance at b_z = {b_z} m")
+    best.evaluations = ev_p.evaluations
+    best.binding_no_prongs = _binding(ev_n, best.no_prongs)
+    best.binding_prongs = _binding(ev_p, best.prongs)
+    if progress is not None:
+        sys.stderr.write(f"{progress}: x_f {best.x_f:.3f} m, y_f {best.y_f:.3f} m, "
+                         f"gain {100 * best.gain:+.1f} %\n")
+    return best
 
 
 def _binding(ev: DesignEvaluator, p: DesignPoint) -> str:
@@ -271,25 +363,50 @@ def _binding(ev: DesignEvaluator, p: DesignPoint) -> str:
     return "; ".join(parts) or "none"
 
 
+_LIMIT_TITLES = {"urdf": "URDF limits (legs 80 N·m, wrist 20 N·m)",
+                 "legs40": "legs 40 N·m (description), arm URDF",
+                 "legs40_armx10": "what-if: legs 40 N·m, arm limits ×10"}
+
+
 def _plot_fig5(curves: dict[str, Any], heights: FloatArray, out_dir: Path) -> Path:
+    """Fig. 5: SUF vs base height (axis from 0 N) and the prongs' gain [%] below it.
+
+    The two curves often coincide (the wrist or friction limits the SUF, not the legs), so
+    they differ in line style and marker (solid line with filled circles, dashed line with
+    open squares on top) and the gain panel shows the difference at its own scale.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
-    for ax, lim, title in zip(axes, LIMIT_SETS,
-                              ("URDF limits (legs 80 N·m, wrist 20 N·m)",
-                               "legs 40 N·m (description), arm URDF",
-                               "what-if: legs 40 N·m, arm limits ×10"), strict=True):
-        ax.plot(heights, curves[f"{lim}/no prongs"], "o-", label="no prongs")
-        ax.plot(heights, curves[f"{lim}/prongs"], "s-", label="prongs (length = b_z)")
-        ax.set_xlabel("base height b_z [m]")
-        ax.set_title(title, fontsize=10)
+    fig, axes = plt.subplots(2, 3, figsize=(15, 6.6), sharex=True,
+                             gridspec_kw={"height_ratios": [2.2, 1.0]})
+    top = max(max(curves[f"{lim}/{k}"]) for lim in LIMIT_SETS for k in ("prongs", "no prongs"))
+    for col, lim in enumerate(LIMIT_SETS):
+        ax, gx = axes[0, col], axes[1, col]
+        no = np.asarray(curves[f"{lim}/no prongs"], dtype=float)
+        yes = np.asarray(curves[f"{lim}/prongs"], dtype=float)
+        ax.plot(heights, no, "-", color="tab:blue", marker="o", ms=7, lw=2.5,
+                label="no prongs", zorder=2)
+        ax.plot(heights, yes, "--", color="tab:orange", marker="s", ms=10, mfc="none",
+                mew=1.8, lw=1.8, label="prongs (length = b_z)", zorder=3)
+        ax.set_ylim(0.0, 1.1 * top)
+        ax.set_title(_LIMIT_TITLES[lim], fontsize=10)
         ax.grid(alpha=0.3)
-        ax.legend()
-    axes[0].set_ylabel("SUF [N] (feet optimised per height)")
-    fig.suptitle("Fig. 5: SUF vs base height, end-effector at (0.8, 0.2, 0.4) m")
+        ax.legend(loc="lower right", fontsize=9)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            gain = np.where(no > 0, 100.0 * (yes / no - 1.0), np.nan)
+        gx.axhline(0.0, color="k", lw=0.8)
+        gx.plot(heights, gain, "-", color="tab:green", marker="D", ms=5)
+        span = max(1.0, float(np.nanmax(np.abs(gain))) if np.any(np.isfinite(gain)) else 1.0)
+        gx.set_ylim(-0.15 * span, 1.15 * span)
+        gx.set_xlabel("base height b_z [m]")
+        gx.grid(alpha=0.3)
+    axes[0, 0].set_ylabel("SUF [N] (feet optimised per height)")
+    axes[1, 0].set_ylabel("prong gain [%]")
+    fig.suptitle("Fig. 5: SUF vs base height, end-effector at (0.8, 0.2, 0.4) m; "
+                 "below: SUF with prongs / without − 1")
     fig.tight_layout()
     path = out_dir / "suf_fig5_height.png"
     fig.savefig(path, dpi=120)
@@ -297,7 +414,8 @@ def _plot_fig5(curves: dict[str, Any], heights: FloatArray, out_dir: Path) -> Pa
     return path
 
 
-def _rfp(p: DesignPoint, prongs: bool, limits: str = "urdf") -> tuple[FloatArray, Any]:
+def _rfp(p: DesignPoint, prongs: bool, limits: str) -> tuple[FloatArray, Any]:
+    """Vertices [N] and triangles of the complete RFP at design point ``p``."""
     ev = DesignEvaluator(prongs, limits)
     prob = ev.builder(p.b_z).build(p.q)
     res = ExactSolver().solve(prob, complete=True)
@@ -305,18 +423,25 @@ def _rfp(p: DesignPoint, prongs: bool, limits: str = "urdf") -> tuple[FloatArray
     return res.polytope.vertices, res.polytope.triangles
 
 
-def _plot_fig3(points: dict[str, DesignPoint], out_dir: Path) -> Path:
+def _fig3_panels(case: Fig3Case) -> list[tuple[str, bool, DesignPoint]]:
+    """(label, with prongs, point) of the two panels of Fig. 3."""
+    return [("no prongs", False, case.no_prongs), ("prongs", True, case.prongs)]
+
+
+def _plot_fig3(case: Fig3Case, out_dir: Path) -> Path:
+    """Fig. 3: the RFP and the SUF sphere of one stance, without and with the prongs."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
-    fig = plt.figure(figsize=(11, 5))
-    for k, (key, p) in enumerate(points.items()):
+    fig = plt.figure(figsize=(11, 6.2))
+    panels = [(label, prongs, p, *_rfp(p, prongs, case.limits))
+              for label, prongs, p in _fig3_panels(case)]
+    lim = min(400.0, max(float(np.abs(v).max()) for *_, v, _t in panels))
+    for k, (label, prongs, p, verts, tris) in enumerate(panels):
         ax = fig.add_subplot(1, 2, k + 1, projection="3d")
-        verts, tris = _rfp(p, "prongs" in key and "no prongs" not in key)
-        lim = min(400.0, float(np.abs(verts).max()))
         ax.add_collection3d(Poly3DCollection(verts[tris], alpha=0.25, facecolor="tab:blue",
                                              edgecolor="k", linewidths=0.3))
         u, v = np.mgrid[0:2 * np.pi:30j, 0:np.pi:15j]
@@ -330,18 +455,27 @@ def _plot_fig3(points: dict[str, DesignPoint], out_dir: Path) -> Path:
         ax.set_xlabel("F_x [N]")
         ax.set_ylabel("F_y [N]")
         ax.set_zlabel("F_z [N]")
-        ax.set_title(f"{key}: SUF {p.suf_N:.1f} N\n(x_f {p.x_f:.2f}, y_f {p.y_f:.2f}, "
-                     f"b_z {p.b_z:.2f} m)", fontsize=9)
-    fig.suptitle("Fig. 3: RFP at the end-effector (blue) and SUF sphere (red), "
-                 "URDF limits; axes clipped at 400 N")
-    fig.tight_layout()
+        binding = case.binding_prongs if prongs else case.binding_no_prongs
+        ax.set_title(f"{label}: SUF {p.suf_N:.1f} N\nbinding: {binding}", fontsize=9)
+    fig.suptitle(f"Fig. 3: RFP at the end-effector (blue) and SUF sphere (red)\n"
+                 f"{_LIMIT_TITLES[case.limits]}; one stance: x_f {case.x_f:.2f} m, "
+                 f"y_f {case.y_f:.2f} m, b_z {case.b_z:.2f} m", fontsize=11)
+    clipped = " Axes clipped at 400 N." if lim >= 400.0 else ""
+    fig.text(0.5, 0.012,
+             f"At this low, wide stance the prongs raise the SUF by {100 * case.gain:+.0f} %: "
+             "they take load off the legs, whose 40 N·m torques bind without them.\nWith the "
+             "URDF limits the Kinova wrist (20 N·m) caps the SUF at every design, so the RFPs "
+             f"at the Eq. 6 optima are the same with and without prongs (docs/suf.md).{clipped}",
+             ha="center", fontsize=9)
+    # explicit margins: tight_layout ignores the suptitle's two lines next to 3-D axes
+    fig.subplots_adjust(left=0.0, right=0.95, top=0.84, bottom=0.08, wspace=0.05)
     path = out_dir / "suf_fig3_rfp.png"
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
 
 
-def _rerun_fig3(points: dict[str, DesignPoint], out_dir: Path) -> Path:
+def _rerun_fig3(case: Fig3Case, out_dir: Path) -> Path:
     """Fig. 3 as Rerun Mesh3D (RFP) + Ellipsoids3D (SUF sphere), saved to an .rrd file.
 
     The RFP is drawn at the end-effector with a 'stiffness' of 1000 N/m (as in the paper).
@@ -358,9 +492,8 @@ def _rerun_fig3(points: dict[str, DesignPoint], out_dir: Path) -> Path:
     rec = rr.RecordingStream("prong_suf_design", send_properties=False)
     path = out_dir / "suf_fig3_rfp.rrd"
     rec.save(str(path))
-    for key, p in points.items():
-        prongs = "no prongs" not in key
-        verts, tris = _rfp(p, prongs)
+    for _label, prongs, p in _fig3_panels(case):
+        verts, tris = _rfp(p, prongs, case.limits)
         ent = "prongs" if prongs else "no_prongs"
         centre = EE_TARGET_M
         rec.log(f"{ent}/rfp", rr.Mesh3D(vertex_positions=centre + verts / 1000.0,

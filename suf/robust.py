@@ -36,6 +36,7 @@ with Clarabel and counted in ``info["fallbacks"]``. Measured with ``tools/bench_
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import clarabel
@@ -45,7 +46,15 @@ import scipy.sparse as sp
 from numba import njit
 
 from suf.conic_ipm import Cones, ConicIPM, Settings, Solution
-from suf.conic_nb import ConicNB, KronPart, SparseRows, warmup
+from suf.conic_nb import (
+    ConicNB,
+    KronPart,
+    SparseRows,
+    cache_dir,
+    dispatcher_cached,
+    kernel_cached,
+    warmup,
+)
 from suf.errors import SolverError
 from suf.problem import SufProblem
 from suf.result import SufResult
@@ -90,6 +99,36 @@ def _warm_eliminate() -> None:
 
 
 _ELIMINATE_WARM = False
+
+
+def compiled_code_cached() -> bool:
+    """Whether every compiled piece of the conic solvers is in numba's on-disk cache."""
+    return kernel_cached() and dispatcher_cached(_eliminate)
+
+
+def ensure_compiled(what: str = "affine SOCP solver",
+                    announce: Callable[[str], None] | None = None) -> float:
+    """Compile (or load from numba's cache) the conic solvers' code; seconds taken.
+
+    Args:
+        what: The solver named in the messages.
+        announce: Called with a progress line before compiling, and with the time taken after,
+            when numba's cache does not hold the code yet (the first run on a machine: 15-100
+            s, depending on the load); not called when the code is loaded from the cache.
+
+    The compiled code is kept in numba's on-disk cache (``cache=True``; ``suf/__pycache__``,
+    gitignored), so later processes load it in ≈ 0.2 s.
+    """
+    t0 = time.perf_counter()
+    cold = announce is not None and not compiled_code_cached()
+    if cold and announce is not None:
+        announce(f"compiling the {what} (numba, cached after the first run) ...")
+    _warm_eliminate()
+    warmup()
+    dt = time.perf_counter() - t0
+    if cold and announce is not None:
+        announce(f"compiled in {dt:.0f} s (cache: {cache_dir()})")
+    return dt
 
 
 def robust_rows_reference(prob: SufProblem) -> RobustRows:

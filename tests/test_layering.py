@@ -17,7 +17,7 @@ PACKAGES = ("hal", "wbc", "safety", "suf", "deploy", "tools")
 
 ALLOWED: dict[str, tuple[str, ...]] = {
     "hal": ("hal",),
-    "suf": ("suf", "hal.description", "hal.errors"),
+    "suf": ("suf", "hal.description", "hal.errors", "hal.exit_codes", "hal.help_format"),
     "wbc": ("wbc", "hal"),
     "safety": ("safety", "hal", "suf"),
     "deploy": ("deploy", "hal", "wbc", "safety", "suf"),
@@ -25,8 +25,9 @@ ALLOWED: dict[str, tuple[str, ...]] = {
 }
 """What each package may import (a prefix of the imported module's dotted name).
 
-``hal.description`` (the one robot description) may be used by every package; ``tools`` may
-use everything and nothing imports ``tools``.
+``hal.description`` (the one robot description) may be used by every package, and with it the
+small shared modules of the command lines (``hal.errors``, ``hal.exit_codes``,
+``hal.help_format``); ``tools`` may use everything and nothing imports ``tools``.
 """
 
 

@@ -62,6 +62,7 @@ from hal.description import RobotDescription, load_description  # noqa: E402
 from hal.driver import ActuatorDriver  # noqa: E402
 from hal.sim.bank import BankConfig, SimBank  # noqa: E402
 from hal.sim.inprocess import bank_thread  # noqa: E402
+from hal.timing import sleep_until  # noqa: E402
 from hal.transport import TransportConfig, close_buses, open_buses  # noqa: E402
 from hal.types import JointCommand, JointMode  # noqa: E402
 from tools.bench_common import (  # noqa: E402
@@ -105,15 +106,6 @@ def _stand_bank_config(q_ref: np.ndarray, mode: str, rate_hz: float) -> BankConf
     return BankConfig(mode=mode, control_rate_hz=rate_hz,  # type: ignore[arg-type]
                       initial_base_height_m=float(q_ref[2]) + 0.002,
                       initial_q_joints_rad=tuple(float(x) for x in q_ref[7:]))
-
-
-def _sleep_until(target: float) -> None:
-    """Sleep until ``time.monotonic() >= target`` [s] (coarse sleep, then a short spin)."""
-    while True:
-        rem = target - time.monotonic()
-        if rem <= 0.0:
-            return
-        time.sleep(rem - 0.0002 if rem > 0.0004 else 0.0)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -341,7 +333,7 @@ def drive_realtime(drv: ActuatorDriver, cmd: JointCommand, rate_hz: float, durat
             overruns += 1
         drv.receive(0.0)
         drv.send(cmd)
-        _sleep_until(target + period)
+        sleep_until(target + period)
     wall = time.monotonic() - t0
     cpu = time.thread_time() - c0
     loads = {b: float(v) for b, v in drv.bus_load().items()}

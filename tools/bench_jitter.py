@@ -32,8 +32,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from hal.timing import sleep_until
 from tools.bench_common import loadavg, percentile, write_json_line
-from wbc.loop import hold_cpu_latency, sleep_until
+from wbc.loop import hold_cpu_latency
 
 CONFIGS = ("plain", "fifo", "qos", "fifo+qos", "spin")
 

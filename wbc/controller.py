@@ -72,7 +72,7 @@ class PhaseTargets:
         base_p_world: Desired base position, world [m].
         base_v_world: Desired base linear velocity, world [m/s].
         base_a_world: Feed-forward base linear acceleration, world [m/s²].
-        base_R_world: Desired base orientation (3 × 3, base to world).
+        R_world_base: Desired base orientation (3 × 3, base to world).
         base_w_world: Desired base angular velocity, world [rad/s].
         swing: Swing-foot references by foot name.
         gains: Task gains.
@@ -84,7 +84,7 @@ class PhaseTargets:
     base_p_world: FloatArray
     base_v_world: FloatArray
     base_a_world: FloatArray
-    base_R_world: FloatArray
+    R_world_base: FloatArray
     base_w_world: FloatArray
     swing: Mapping[str, SwingTarget]
     gains: Gains = field(default_factory=Gains)
@@ -244,7 +244,7 @@ class WholeBodyController:
         vel6 = pin.getFrameVelocity(model, data, base, _LWA).vector
         oMb = data.oMf[base]
         # Torso orientation (world): ω̇ = kp log3(R_des Rᵀ) + kd (ω_ref − ω); torso position.
-        e_ang = orientation_error_world(oMb.rotation, targets.base_R_world)
+        e_ang = orientation_error_world(oMb.rotation, targets.R_world_base)
         rhs_ang = (g.ang_kp * e_ang + g.ang_kd * (targets.base_w_world - vel6[3:])) - drift6[3:]
         e_lin = targets.base_p_world - oMb.translation
         rhs_lin = (targets.base_a_world + g.base_kp * e_lin

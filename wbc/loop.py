@@ -29,6 +29,7 @@ from typing import Literal, Protocol
 
 import numpy as np
 
+from hal.timing import sleep_until
 from hal.types import ImuSample, JointCommand, JointState
 
 Pacing = Literal["realtime", "bus"]
@@ -329,13 +330,3 @@ class ControlLoop:
     def run(self, duration_s: float | None = None, stop: threading.Event | None = None) -> None:
         """Run until ``duration_s`` of controller time or until ``stop`` is set."""
         self._loop.run(duration_s, stop)
-
-
-def sleep_until(deadline: float, clock: Callable[[], float] = time.monotonic) -> None:
-    """Sleep until ``deadline`` on ``clock``: coarse sleep, then a short spin (< 200 µs)."""
-    while True:
-        rem = deadline - clock()
-        if rem <= 0.0:
-            return
-        if rem > 3e-4:
-            time.sleep(rem - 2e-4)

@@ -439,7 +439,7 @@ class PhaseManager:
         return PhaseTargets(
             phase=self.phase.value, contacts=tuple(self.contacts), fz_max_N=fz,
             base_p_world=self.base_ref.copy(), base_v_world=vb, base_a_world=ab,
-            base_R_world=np.asarray(R), base_w_world=w_ref, swing=swing_targets, gains=cfg.gains)
+            R_world_base=np.asarray(R), base_w_world=w_ref, swing=swing_targets, gains=cfg.gains)
 
     def _run_pending(self, key: str, t: float) -> None:
         todo = [p for p in self._pending if p[0] == key]

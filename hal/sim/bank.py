@@ -50,9 +50,13 @@ from hal.sim.model import (
     friction_cone_violation,
     other_robot_contacts,
 )
+from hal.timing import sleep_until
 from hal.types import StatusBits
 
 log = logging.getLogger(__name__)
+
+#: Wall time between two "waiting for COMMAND frames" messages [s].
+WAIT_LOG_PERIOD_S = 1.0
 
 FloatArray = npt.NDArray[np.float64]
 Mode = Literal["lockstep", "realtime"]
@@ -197,12 +201,22 @@ class SimBank:
         buses: ``{bus name: python-can bus}``, opened by the entry point.
         config: Bank behaviour.
         clock: Wall clock for realtime mode and lockstep timeouts [s].
+        bus_label: How the buses are named in log messages (interface and channels, e.g.
+            ``"virtual channels can0, can1"``); default: the bus names.
+        wait_hint: Appended to the "waiting for COMMAND frames" message (e.g. who can reach
+            these buses), or ``None``.
+
+    Until the first COMMAND frame arrives the bank logs at INFO, once per
+    :data:`WAIT_LOG_PERIOD_S` of wall time, that it is waiting and on which buses.
     """
 
     def __init__(self, desc: RobotDescription, buses: Mapping[str, can.BusABC],
                  config: BankConfig | None = None, *,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic,
+                 bus_label: str | None = None, wait_hint: str | None = None) -> None:
         self.desc = desc
+        self.bus_label = bus_label or "buses " + ", ".join(buses)
+        self.wait_hint = wait_hint
         self.config = cfg = config or BankConfig()
         missing = [b.name for b in desc.can.buses if b.name not in buses]
         if missing:
@@ -236,6 +250,7 @@ class SimBank:
         self._imu_bus = desc.can.imu_bus
         self._fresh = np.zeros(self.n, dtype=bool)
         self._any_command = False
+        self._next_wait_log = -math.inf
         self._next_heartbeat = 0.0
         self._imu_counter = 0
         self._imu_cache: tuple[float, Any] | None = None
@@ -507,11 +522,22 @@ class SimBank:
     def _done(self, duration_s: float | None, stop: threading.Event) -> bool:
         return stop.is_set() or (duration_s is not None and self.t_s >= duration_s - 1e-12)
 
+    def _log_waiting(self, why: str) -> None:
+        """Say once per WAIT_LOG_PERIOD_S that no COMMAND frame has arrived yet (and why)."""
+        now = self.clock()
+        if now >= self._next_wait_log:
+            self._next_wait_log = now + WAIT_LOG_PERIOD_S
+            log.info("waiting for COMMAND frames on %s (%s)%s", self.bus_label, why,
+                     f"; {self.wait_hint}" if self.wait_hint else "")
+
     def _run_lockstep(self, duration_s: float | None, stop: threading.Event) -> None:
         cfg = self.config
         waited_since = self.clock()
         while not self._done(duration_s, stop):
             self.poll()
+            if not self._any_command:
+                self._log_waiting("lockstep: the physics advances when every actuator got "
+                                  "its command")
             if self._commands_complete():
                 self._fresh[:] = False
                 self.advance()
@@ -537,8 +563,9 @@ class SimBank:
         while not self._any_command and not stop.is_set():
             self.poll()
             if not self._any_command:
+                self._log_waiting("realtime: the physics starts with the first command")
                 self.send_states()
-                _sleep_until(self.clock() + 0.01, self.clock)
+                sleep_until(self.clock() + 0.01, self.clock)
         # Like the drives, answer each complete command set at once (with the state of the
         # last physics step); physics advances on the wall-clock schedule meanwhile.
         t0 = self.clock()
@@ -595,14 +622,6 @@ class SimBank:
             "injected": (dataclasses.asdict(total_counts(list(self.injectors.values())))
                          if self.injectors else {}),
         }
-
-
-def _sleep_until(target: float, clock: Callable[[], float]) -> None:
-    while True:
-        rem = target - clock()
-        if rem <= 0:
-            return
-        time.sleep(rem if rem > 0.002 else rem * 0.5 if rem > 5e-5 else 0)
 
 
 def _range(kind: codec.FrameKind, sig: str) -> tuple[float, float]:

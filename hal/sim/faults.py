@@ -59,6 +59,7 @@ import can
 import numpy as np
 import numpy.typing as npt
 
+from hal.config_reader import ConfigReader
 from hal.errors import HalError
 from hal.sim.actuators import ActuatorBank, ActuatorFaultKind
 from hal.sim.imu import ImuModel
@@ -203,71 +204,59 @@ class FaultConfig:
             FaultConfigError: naming the dotted key (unknown key, wrong type, out of range,
                 unknown joint or bus, inconsistent delay settings).
         """
-        p = _Parser(where)
-        p.keys(data, where, _TOP_KEYS)
+        p = ConfigReader(FaultConfigError)
+        p.check_keys(data, where, _TOP_KEYS)
         kw: dict[str, Any] = {}
         for k in _FRACTIONS:
             if k in data:
-                kw[k] = p.number(data, k, where, lo=0.0, hi=1.0)
+                kw[k] = p.number(data, k, where, lo=0.0, hi=1.0)  # a fraction
         if "delay_s" in data:
-            kw["delay_s"] = p.number(data, "delay_s", where, lo=0.0, positive=True)
+            kw["delay_s"] = p.number(data, "delay_s", where, "s", positive=True)
         if "delay_ticks" in data:
             kw["delay_ticks"] = p.integer(data, "delay_ticks", where, lo=1)
         if "delay_s" in kw and "delay_ticks" in kw:
-            raise FaultConfigError(f"{where}.delay_ticks: give delay_s or delay_ticks, not both")
+            raise p.fail(f"{where}.delay_ticks", "give delay_s or delay_ticks, not both")
         if (kw.get("delay_outgoing", 0.0) > 0.0 or kw.get("delay_incoming", 0.0) > 0.0) \
                 and "delay_s" not in kw and "delay_ticks" not in kw:
-            raise FaultConfigError(f"{where}.delay_s: a delay fraction is set but neither "
-                                   "delay_s [s] nor delay_ticks is")
+            raise p.fail(f"{where}.delay_s", "a delay fraction is set but neither delay_s [s] "
+                         "nor delay_ticks is")
         if "corrupt_kind" in data:
-            v = data["corrupt_kind"]
-            try:
-                kw["corrupt_kind"] = CorruptKind(v)
-            except ValueError:
-                raise FaultConfigError(
-                    f"{where}.corrupt_kind: expected one of "
-                    f"{', '.join(repr(c.value) for c in CorruptKind)}, got {v!r}") from None
+            kw["corrupt_kind"] = CorruptKind(p.choice(data, "corrupt_kind", where,
+                                                      [c.value for c in CorruptKind]))
         if "corrupt_bits" in data:
             kw["corrupt_bits"] = p.integer(data, "corrupt_bits", where, lo=1, hi=64)
         if "bus_off" in data:
             w = f"{where}.bus_off"
-            t = p.table(data["bus_off"], w, {"bus", "t0_s", "t1_s"}, {"bus", "t0_s"})
+            t = p.check_keys(data["bus_off"], w, {"bus", "t0_s", "t1_s"}, {"bus", "t0_s"})
             bus = p.string(t, "bus", w)
             if bus_names is not None and bus not in bus_names:
-                raise FaultConfigError(f"{w}.bus: unknown bus {bus!r} "
-                                       f"(buses: {', '.join(bus_names)})")
-            t0, t1 = p.window(t, w)
+                raise p.fail(f"{w}.bus", f"unknown bus {bus!r} (buses: {', '.join(bus_names)})")
+            t0, t1 = _window(p, t, w)
             kw["bus_off"] = BusOffSpec(bus, t0, t1)
         if "actuator" in data:
             out_a = []
             for pos, t in enumerate(p.array(data["actuator"], f"{where}.actuator")):
                 w = f"{where}.actuator[{pos}]"
-                t = p.table(t, w, {"joint", "t_s", "kind"}, {"joint", "t_s", "kind"})
-                joint = p.joint(t, w, joint_names)
-                ts = p.number(t, "t_s", w, lo=0.0)
-                v = t["kind"]
-                try:
-                    kind = ActuatorFaultKind(v)
-                except ValueError:
-                    raise FaultConfigError(
-                        f"{w}.kind: expected one of "
-                        f"{', '.join(repr(c.value) for c in ActuatorFaultKind)}, got {v!r}"
-                    ) from None
+                t = p.check_keys(t, w, {"joint", "t_s", "kind"}, {"joint", "t_s", "kind"})
+                joint = _joint(p, t, w, joint_names)
+                ts = p.number(t, "t_s", w, "s", lo=0.0)
+                kind = ActuatorFaultKind(p.choice(t, "kind", w,
+                                                  [c.value for c in ActuatorFaultKind]))
                 out_a.append(ActuatorFaultSpec(joint, ts, kind))
             kw["actuator"] = tuple(out_a)
         if "stuck_encoder" in data:
             out_s = []
             for pos, t in enumerate(p.array(data["stuck_encoder"], f"{where}.stuck_encoder")):
                 w = f"{where}.stuck_encoder[{pos}]"
-                t = p.table(t, w, {"joint", "t0_s", "t1_s"}, {"joint", "t0_s"})
-                joint = p.joint(t, w, joint_names)
-                t0, t1 = p.window(t, w)
+                t = p.check_keys(t, w, {"joint", "t0_s", "t1_s"}, {"joint", "t0_s"})
+                joint = _joint(p, t, w, joint_names)
+                t0, t1 = _window(p, t, w)
                 out_s.append(StuckEncoderSpec(joint, t0, t1))
             kw["stuck_encoder"] = tuple(out_s)
         if "imu_loss" in data:
             w = f"{where}.imu_loss"
-            t = p.table(data["imu_loss"], w, {"t0_s", "t1_s"}, {"t0_s"})
-            t0, t1 = p.window(t, w)
+            t = p.check_keys(data["imu_loss"], w, {"t0_s", "t1_s"}, {"t0_s"})
+            t0, t1 = _window(p, t, w)
             kw["imu_loss"] = ImuLossSpec(t0, t1)
         return cls(**kw)
 
@@ -278,88 +267,23 @@ _TOP_KEYS = {*_FRACTIONS, "delay_s", "delay_ticks", "corrupt_kind", "corrupt_bit
              "actuator", "stuck_encoder", "imu_loss"}
 
 
-class _Parser:
-    """Checks of one table's values, with errors naming the dotted key."""
+def _joint(p: ConfigReader, t: Mapping[str, Any], where: str,
+           joint_names: Sequence[str] | None) -> str:
+    """The table's ``joint``, checked against ``joint_names`` when given."""
+    joint = p.string(t, "joint", where)
+    if joint_names is not None and joint not in joint_names:
+        raise p.fail(f"{where}.joint",
+                     f"unknown joint {joint!r} (joints: {', '.join(joint_names)})")
+    return joint
 
-    def __init__(self, where: str) -> None:
-        self.where = where
 
-    @staticmethod
-    def keys(data: Any, where: str, allowed: set[str],
-             required: set[str] | None = None) -> None:
-        if not isinstance(data, Mapping):
-            raise FaultConfigError(f"{where}: expected a table, got {type(data).__name__}")
-        unknown = sorted(set(data) - allowed)
-        if unknown:
-            raise FaultConfigError(f"{where}.{unknown[0]}: unknown key "
-                                   f"(allowed: {', '.join(sorted(allowed))})")
-        missing = sorted((required or set()) - set(data))
-        if missing:
-            raise FaultConfigError(f"{where}.{missing[0]}: missing key")
-
-    def table(self, data: Any, where: str, allowed: set[str],
-              required: set[str]) -> Mapping[str, Any]:
-        self.keys(data, where, allowed, required)
-        return data
-
-    @staticmethod
-    def array(data: Any, where: str) -> list[Any]:
-        if isinstance(data, Mapping):
-            return [data]
-        if not isinstance(data, list):
-            raise FaultConfigError(f"{where}: expected an array of tables [[{where}]]")
-        return data
-
-    @staticmethod
-    def number(t: Mapping[str, Any], key: str, where: str, *, lo: float | None = None,
-               hi: float | None = None, positive: bool = False) -> float:
-        v = t[key]
-        full = f"{where}.{key}"
-        if isinstance(v, bool) or not isinstance(v, int | float):
-            raise FaultConfigError(f"{full}: expected a number, got {v!r}")
-        v = float(v)
-        if math.isnan(v) or (not math.isfinite(v) and not key.startswith("t1")):
-            raise FaultConfigError(f"{full}: must be finite, got {v!r}")
-        if positive and v <= 0.0:
-            raise FaultConfigError(f"{full}: must be > 0, got {v!r}")
-        if lo is not None and v < lo:
-            raise FaultConfigError(f"{full}: must be >= {lo}, got {v!r}")
-        if hi is not None and v > hi:
-            raise FaultConfigError(f"{full}: must be <= {hi}, got {v!r}")
-        return v
-
-    @staticmethod
-    def integer(t: Mapping[str, Any], key: str, where: str, *, lo: int,
-                hi: int | None = None) -> int:
-        v = t[key]
-        full = f"{where}.{key}"
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise FaultConfigError(f"{full}: expected an integer, got {v!r}")
-        if v < lo or (hi is not None and v > hi):
-            raise FaultConfigError(f"{full}: must be in [{lo}, {hi if hi is not None else '∞'}]"
-                                   f", got {v!r}")
-        return v
-
-    @staticmethod
-    def string(t: Mapping[str, Any], key: str, where: str) -> str:
-        v = t[key]
-        if not isinstance(v, str) or not v:
-            raise FaultConfigError(f"{where}.{key}: expected a non-empty string, got {v!r}")
-        return v
-
-    def joint(self, t: Mapping[str, Any], where: str, joint_names: Sequence[str] | None) -> str:
-        joint = self.string(t, "joint", where)
-        if joint_names is not None and joint not in joint_names:
-            raise FaultConfigError(f"{where}.joint: unknown joint {joint!r} "
-                                   f"(joints: {', '.join(joint_names)})")
-        return joint
-
-    def window(self, t: Mapping[str, Any], where: str) -> tuple[float, float]:
-        t0 = self.number(t, "t0_s", where, lo=0.0)
-        t1 = self.number(t, "t1_s", where, lo=0.0) if "t1_s" in t else math.inf
-        if t1 <= t0:
-            raise FaultConfigError(f"{where}.t1_s: must be > t0_s ({t0} s), got {t1} s")
-        return t0, t1
+def _window(p: ConfigReader, t: Mapping[str, Any], where: str) -> tuple[float, float]:
+    """The time window ``t0_s <= t < t1_s`` [s] of a table (``t1_s`` absent: forever)."""
+    t0 = p.number(t, "t0_s", where, "s", lo=0.0)
+    t1 = p.number(t, "t1_s", where, "s", lo=0.0, allow_inf=True) if "t1_s" in t else math.inf
+    if t1 <= t0:
+        raise p.fail(f"{where}.t1_s", f"must be > t0_s ({t0} s), got {t1} s")
+    return t0, t1
 
 
 # --------------------------------------------------------------------------------------------

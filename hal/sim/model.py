@@ -38,10 +38,18 @@ y axis) a ``framequat`` (IMU frame to world, w, x, y, z), a ``gyro`` [rad/s] and
 ``accelerometer`` [m/s²] (specific force: reads +9.81 along the world's up axis at rest), both in
 the IMU frame. After ``mj_step`` the sensors describe the state *before* the step; call
 ``mj_forward`` (or read after ``mj_step1``) for current position and velocity sensors.
+
+MuJoCo's log file: MuJoCo appends its warnings and errors to ``MUJOCO_LOG.TXT`` in the current
+directory unless told otherwise (``mujoco.MjLogConfig.logfile``, process-wide).
+:func:`build_mujoco_model` moves it to a private temporary folder when it is still at that
+default, so nothing is written into the directory a program was started from;
+:func:`direct_mujoco_log` puts it into a run's output folder (``python -m hal.sim --summary``).
 """
 
 from __future__ import annotations
 
+import os
+import tempfile
 import xml.etree.ElementTree as ET
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -63,6 +71,44 @@ CONTACT_SUFFIX = "_CONTACT"
 SOLREF = (0.005, 1.0)
 SOLIMP = (0.9, 0.95, 0.001)
 IMPRATIO = 100.0
+#: MuJoCo's log file name (its default path, relative to the current directory).
+MUJOCO_LOG_NAME = "MUJOCO_LOG.TXT"
+_LOGFILE_MAX_CHARS = 1023  # mjLogConfig.logfile is a char[1024]
+
+
+def mujoco_log_path() -> Path:
+    """The file MuJoCo appends its warnings and errors to (process-wide setting)."""
+    return Path(mujoco.MjLogConfig.get().logfile)
+
+
+def direct_mujoco_log(folder: Path | None = None) -> Path:
+    """Make MuJoCo write its log file (``MUJOCO_LOG.TXT``) into ``folder``; returns the file.
+
+    Args:
+        folder: Where the log goes (created if missing); ``None``: a private temporary folder,
+            ``<tmp>/prong-mujoco-<uid>``. A path too long for MuJoCo's 1023-character field
+            falls back to that temporary folder too.
+
+    The setting is process-wide (MuJoCo has one log configuration) and only changes where the
+    default log handler writes; warnings still go to the console as well.
+    """
+    tmp = Path(tempfile.gettempdir()) / f"prong-mujoco-{os.getuid()}"
+    target = (folder if folder is not None else tmp).resolve()
+    path = target / MUJOCO_LOG_NAME
+    if len(os.fsencode(path)) > _LOGFILE_MAX_CHARS:
+        target, path = tmp, tmp / MUJOCO_LOG_NAME
+    target.mkdir(parents=True, exist_ok=True, mode=0o700)
+    cfg = mujoco.MjLogConfig.get()
+    cfg.logfile = str(path)
+    cfg.set()
+    return path
+
+
+def keep_mujoco_log_out_of_cwd() -> Path:
+    """Move MuJoCo's log to the temporary folder if it is still at its cwd default; the file."""
+    if not mujoco_log_path().is_absolute():
+        return direct_mujoco_log(None)
+    return mujoco_log_path()
 
 
 @dataclass(frozen=True)
@@ -414,6 +460,7 @@ def build_mujoco_model(desc: RobotDescription, *, timestep_s: float = 0.0005,
         DescriptionError: the compiled joint order differs from ``desc.joint_names``.
 
     """
+    keep_mujoco_log_out_of_cwd()  # MuJoCo's warnings would land in MUJOCO_LOG.TXT of the cwd
     spec = build_spec(desc, timestep_s=timestep_s, scene=scene)
     model = spec.compile()
     return model, make_index(model, desc)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from tools.help_format import DefaultsHelpFormatter
+from hal.help_format import DefaultsHelpFormatter
 
 
 def assert_help_shows_defaults(parser: argparse.ArgumentParser) -> None:

@@ -281,7 +281,7 @@ def test_controller_compute_builds_the_task_levels(robot):
         phase="FREE_FRONT_LEGS", contacts=("LH_FOOT", "RH_FOOT", *prongs),
         fz_max_N={"LH_FOOT": 40.0, prongs[0]: math.inf},
         base_p_world=q[:3] + np.array([0.0, 0.0, -0.01]), base_v_world=np.array([0.0, 0, 0.02]),
-        base_a_world=np.array([0.0, 0.0, 0.1]), base_R_world=rotation_rpy(0.05, 0.0, 0.0),
+        base_a_world=np.array([0.0, 0.0, 0.1]), R_world_base=rotation_rpy(0.05, 0.0, 0.0),
         base_w_world=np.array([0.1, 0.0, 0.0]),
         swing={"LF_FOOT": SwingTarget(foot_p, np.array([0.0, 0, 0.1]), np.array([0.0, 0, 1.0]))})
     out = ctrl.compute(q, v, targets)
@@ -294,7 +294,7 @@ def test_controller_compute_builds_the_task_levels(robot):
     lay = VariableLayout(robot.nv, len(contacts))
     g = targets.gains
     base = robot.base_frame_id
-    ang = base_angular_acceleration_task(robot.model, data, lay, base, targets.base_R_world,
+    ang = base_angular_acceleration_task(robot.model, data, lay, base, targets.R_world_base,
                                          g.ang_kp, g.ang_kd, omega_world_ref=targets.base_w_world)
     lin = base_linear_acceleration_task(robot.model, data, lay, base, targets.base_p_world,
                                         g.base_kp, g.base_kd, v_world_ref=targets.base_v_world,
@@ -365,7 +365,7 @@ def _on_prongs_targets(robot):
     targets = PhaseTargets(
         phase="ON_PRONGS", contacts=(*robot.desc.feet, *prongs), fz_max_N={"LF_FOOT": 5.0},
         base_p_world=q[:3].copy(), base_v_world=np.zeros(3), base_a_world=np.zeros(3),
-        base_R_world=np.eye(3), base_w_world=np.zeros(3), swing={})
+        R_world_base=np.eye(3), base_w_world=np.zeros(3), swing={})
     return q, np.zeros(robot.nv), targets
 
 

@@ -23,7 +23,7 @@ from deploy.telemetry.zenoh_config import (
     endpoints,
     load_client_config,
 )
-from tools.help_format import DefaultsHelpFormatter
+from hal.help_format import DefaultsHelpFormatter
 from tools.operator.client import send_command
 
 EXIT_ACCEPTED, EXIT_REFUSED, EXIT_NO_ANSWER, EXIT_USAGE = 0, 1, 2, 3

@@ -34,7 +34,7 @@ import zenoh
 from deploy.telemetry.schema import META_TOPIC
 from deploy.telemetry.zenoh_config import DEFAULT_ROBOT_ENDPOINT, endpoints, load_client_config
 from hal.description import load_description
-from tools.help_format import DefaultsHelpFormatter
+from hal.help_format import DefaultsHelpFormatter
 from tools.viewer.receiver import TelemetryReceiver
 from tools.viewer.rerun_env import prepare_rerun_environment, rerun_cli
 

@@ -1,4 +1,4 @@
-"""The help format of the command-line tools: every option's default is shown."""
+"""The ``--help`` format of the command-line tools: every option's default is shown."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ class DefaultsHelpFormatter(argparse.ArgumentDefaultsHelpFormatter,
     """``--help`` with ``(default: X)`` after each option; description and epilog as written.
 
     An option whose default is ``None`` or ``False`` (absent, or a flag), or whose help text
-    already says ``default``, keeps its help text as it is: the text says in words what
+    already says ``default``, keeps its help text as it is: that text says in words what
     happens without the option.
     """
 

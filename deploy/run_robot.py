@@ -206,8 +206,16 @@ def result_line(summary: dict[str, Any], files: list[Path]) -> str:
              f"max |tau|/tau_max {summary.get('max_abs_tau_ratio', 0.0):.2f}",
              f"deadline misses {summary.get('loop', {}).get('overruns', 0)}",
              f"{rtf:.2f}x real time" if isinstance(rtf, float) else "",
+             _lockstep_note(summary),
              ("files: " + ", ".join(str(f) for f in files)) if files else ""]
     return "run_robot: " + "; ".join(p for p in parts if p)
+
+
+def _lockstep_note(summary: dict[str, Any]) -> str:
+    """Say so when the lockstep sim advanced without commands (the run is not reproducible)."""
+    sim = summary.get("sim") or {}
+    n = (sim.get("counters") or {}).get("lockstep_timeouts", 0) if isinstance(sim, dict) else 0
+    return f"LOCKSTEP TIMEOUTS {n} (not reproducible)" if n else ""
 
 
 def run(args: argparse.Namespace) -> int:

@@ -2,8 +2,8 @@
 
 The SUF works on small dense matrices (tens of rows). With OpenBLAS' default of one thread per
 core, every small product wakes the pool; on a loaded 2-core machine the waiting threads cost
-more than the arithmetic (measured: the Fibonacci certificate took 10-18 ms with the default
-pool, 1.7 ms with one thread). :func:`limit_blas_threads` is what ``OPENBLAS_NUM_THREADS=1``
+more than the arithmetic (the Fibonacci certificate: 10-18 ms with the default pool, 1.7 ms
+with one thread). :func:`limit_blas_threads` is what ``OPENBLAS_NUM_THREADS=1``
 does, for a process that has already imported numpy. It changes the whole process: the CLI
 calls it; :class:`suf.monitor.SufMonitor` calls it unless told not to.
 """

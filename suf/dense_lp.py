@@ -19,8 +19,8 @@ each to :data:`CERT_TOL` relative. A ray that fails (or that DAQP does not solve
 with HiGHS (:class:`suf.lp.SupportLP`); ``fallbacks`` counts them. A support LP
 (:class:`SupportDaqp`) that fails is first re-solved once by DAQP with tight tolerances
 (``primal_tol`` 1e-9, ``dual_tol`` 1e-14) from the failed answer's working set, which passed
-the certificate on every one of the ≈ 0.5 failures per torso-push tick measured, at a
-twentieth of a HiGHS solve; HiGHS stays the last resort.
+the certificate on every failure of the torso-push bench (≈ 0.5 per tick), at a twentieth of a
+HiGHS solve; HiGHS stays the last resort.
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ FloatArray = npt.NDArray[np.float64]
 CERT_TOL = 1e-9
 
 #: DAQP tolerances of the one retry of a support LP whose answer failed the certificate
-#: (DAQP's defaults: 1e-6 and 1e-12); measured to pass where the default answer did not.
+#: (DAQP's defaults: 1e-6 and 1e-12); tight enough to pass where the default answer fails.
 _RETRY_PRIMAL_TOL = 1e-9
 _RETRY_DUAL_TOL = 1e-14
 #: Iteration cap of that retry: most need < 30 iterations (≈ 10 µs), a few need hundreds

@@ -26,11 +26,10 @@ Both are conservative: affine ≤ quadratic ≤ exact. Backends (all stop at the
 * ``"clarabel"``: sparse CSC data, pattern built once per problem size.
 
 For ``"nb"`` and ``"ipm"`` any answer other than optimal / infeasible / unbounded is re-solved
-with Clarabel and counted in ``info["fallbacks"]``. Measured with ``tools/bench_suf_conic.py``
-(30 configurations, manipulation + prongs, 2 cores, load 0.6): affine 0.51 ms (Clarabel
-2.5 ms), quadratic 3.7 ms (Clarabel 14.7 ms); SUF values agree with Clarabel at 1e-9 to
-≤ 4e-8 relative. The elimination (:func:`robust_rows`) is compiled too (numba, LAPACK SVD;
-:func:`robust_rows_reference` is its numpy reference).
+with Clarabel and counted in ``info["fallbacks"]``. The SUF values of the backends agree with
+Clarabel's at 1e-9 to ≤ 4e-8 relative; their times are in docs/suf.md
+(``tools/bench_suf_conic.py``). The elimination (:func:`robust_rows`) is compiled too (numba,
+LAPACK SVD; :func:`robust_rows_reference` is its numpy reference).
 """
 
 from __future__ import annotations

@@ -9,6 +9,9 @@
   ``median/p99/max`` cell.
 * :func:`write_json_line`: one JSON object per line, on stdout or appended to a file, so that
   the runs of different days accumulate in one file.
+* :func:`check_robot` / :func:`check_out_dir`: refuse a bad robot description or an output
+  folder that cannot be made at argument time (argparse's usage error, exit 2: the exit-code
+  table of docs/exit_codes.md), before any run starts.
 * :func:`yardstick`: the time of a fixed pure-Python loop, measured in the same run as the
   figures. Absolute times of this shared machine change with its load and with the host;
   the yardstick changes with them, so figures of different days compare through it
@@ -17,6 +20,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import os
@@ -36,6 +40,25 @@ OUT = REPO / "out"
 """Where benchmarks write files unless ``--out`` says otherwise."""
 
 Samples = Sequence[float] | npt.NDArray[np.float64]
+
+
+def check_robot(p: argparse.ArgumentParser, name: str) -> None:
+    """``p.error`` (exit 2) unless ``name`` is a loadable robot description."""
+    from hal.description import load_description
+    from hal.errors import DescriptionError
+
+    try:
+        load_description(name)
+    except DescriptionError as exc:
+        p.error(f"--robot: {exc}")
+
+
+def check_out_dir(p: argparse.ArgumentParser, folder: Path, flag: str = "--out") -> None:
+    """``p.error`` (exit 2) unless ``folder`` exists or can be made."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        p.error(f"{flag} {folder}: cannot make the folder: {exc}")
 
 # ---------------------------------------------------------------------------------------------
 # Statistics

@@ -23,7 +23,7 @@ JSON object on the last line). Every figure is measured on this machine when the
 Times: wall [ms] from ``time.perf_counter``; CPU [ms] from ``time.process_time`` (single-thread
 sections) or ``time.thread_time`` (the driver's thread when the bank runs in another thread of
 the same process), and from psutil for the bank's thread or process. Loads are fractions of the
-bus time (0..1). The machine is shared: read wall p99 figures as upper bounds.
+bus time (0..1). On a machine shared with other work read wall p99 figures as upper bounds.
 """
 
 from __future__ import annotations
@@ -66,13 +66,15 @@ from hal.timing import sleep_until  # noqa: E402
 from hal.transport import TransportConfig, close_buses, open_buses  # noqa: E402
 from hal.types import JointCommand, JointMode  # noqa: E402
 from tools.bench_common import (  # noqa: E402
+    check_robot,
     process_cpu_s,
     stats_ms,
     thread_cpu_s,
     write_json_line,
 )
 
-MACHINE = "2-core machine, shared with other work"
+MACHINE = f"{platform.machine()}, {os.cpu_count()} CPUs"
+"""The machine the figures are taken on (printed and in the JSON beside the load average)."""
 TARGET_CODEC_US = 5.0
 TARGET_DRIVER_MS = 0.3
 TARGET_LOCKSTEP_RTF = 5.0
@@ -757,6 +759,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         p.error("--rt-rate and --rt-duration must be > 0")
     if args.udp_driver and args.out is None:
         p.error("--_udp-driver needs --out")
+    check_robot(p, args.robot)
     return args
 
 

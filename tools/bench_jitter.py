@@ -32,6 +32,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from hal.exit_codes import EXIT_RUNTIME_FAULT
 from hal.timing import sleep_until
 from tools.bench_common import loadavg, percentile, write_json_line
 from wbc.loop import hold_cpu_latency
@@ -127,6 +128,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--priority", type=int, default=80, help="SCHED_FIFO priority (fifo*)")
     ap.add_argument("--mark-ms", type=float, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if not (args.duration > 0 and args.rate > 0):
+        ap.error("--duration and --rate must be > 0")
+    if not 1 <= args.priority <= 99:
+        ap.error(f"--priority {args.priority}: SCHED_FIFO priorities are 1..99")
     if args.child:
         write_json_line(child(args.child, args.duration, args.rate, args.priority,
                               args.mark_ms))
@@ -142,8 +147,12 @@ def main(argv: list[str] | None = None) -> int:
         proc = subprocess.run([sys.executable, __file__, "--child", c, "--duration",
                                str(args.duration), "--rate", str(args.rate),
                                "--priority", str(args.priority)],
-                              capture_output=True, text=True, timeout=args.duration * 3 + 60,
-                              check=True)
+                              capture_output=True, text=True, timeout=args.duration * 3 + 60)
+        if proc.returncode != 0:
+            last = [ln for ln in proc.stderr.splitlines() if ln.strip()][-1:] or ["no message"]
+            print(f"bench_jitter: configuration {c} failed (exit {proc.returncode}): "
+                  f"{last[0][-300:]}", file=sys.stderr)
+            return EXIT_RUNTIME_FAULT
         r = json.loads(proc.stdout.strip().splitlines()[-1])
         r.pop("late_at_s", None)  # per-event times: only bench_realtime's probe needs them
         results["configs"][c] = r  # type: ignore[index]

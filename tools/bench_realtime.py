@@ -25,6 +25,10 @@ timing) and against ``none`` (what building and handing over the snapshot costs 
 (:func:`compare_counts`): the difference of the mean own-overrun rates against twice
 its standard error, from the spread between runs (on a shared VM the run-to-run spread is far
 wider than Poisson noise) and never below the Poisson error of the pooled counts.
+
+Exit codes (docs/exit_codes.md): 0 done, 1 a run failed (run_robot's own code when it is
+2, 3 or 4), 2 bad arguments or no network namespace (root and iproute2 needed), 5 the
+stalled-subscriber helper received no telemetry.
 """
 
 from __future__ import annotations
@@ -48,6 +52,15 @@ import zenoh
 
 from deploy.telemetry.schema import topic_key
 from deploy.telemetry.zenoh_config import load_config
+from hal.errors import HalError
+from hal.exit_codes import (
+    EXIT_NO_ANSWER,
+    EXIT_NO_HARDWARE,
+    EXIT_OK,
+    EXIT_RUNTIME_FAULT,
+    EXIT_SIM_DOWN,
+    EXIT_USAGE,
+)
 from hal.netns import NetNamespace
 
 REPO = Path(__file__).resolve().parents[1]
@@ -136,15 +149,28 @@ def _passed_on(args: argparse.Namespace) -> list[str]:
     return out
 
 
+class BenchError(Exception):
+    """A run failed: the message for stderr and the exit code."""
+
+    def __init__(self, message: str, code: int = EXIT_RUNTIME_FAULT) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+def compare_cases(spec: str) -> list[str]:
+    """The ``--compare`` cases; ValueError names a bad one or a missing ``none``."""
+    cases = [c.strip() for c in spec.split(",") if c.strip()]
+    for c in cases:
+        case_flags(c)
+    if "none" not in cases:
+        raise ValueError(f"--compare: the cases must include none; got {spec!r}")
+    return cases
+
+
 def compare(args: argparse.Namespace) -> dict[str, Any]:
     """Run ``--compare`` cases interleaved for ``--rounds``; per-run figures and verdicts."""
-    cases = [c.strip() for c in args.compare.split(",") if c.strip()]
-    try:
-        flags = {c: case_flags(c) for c in cases}
-    except ValueError as exc:
-        raise SystemExit(str(exc)) from None
-    if "none" not in cases:
-        raise SystemExit(f"--compare: the cases must include none; got {args.compare!r}")
+    cases = compare_cases(args.compare)
+    flags = {c: case_flags(c) for c in cases}
     common = ["--duration", str(args.duration), "--rate", str(args.rate), "--suf-rate",
               str(args.suf_rate), "--trial", args.trial, "--probe", "--json"]
     if args.fifo:
@@ -158,8 +184,8 @@ def compare(args: argparse.Namespace) -> dict[str, Any]:
                                   timeout=args.duration * 6 + 300)
             lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
             if proc.returncode != 0 or not lines:
-                raise RuntimeError(f"{c} round {rnd + 1}: exit {proc.returncode}: "
-                                   f"{proc.stderr[-2000:]}")
+                raise BenchError(f"{c} round {rnd + 1}: exit {proc.returncode}: "
+                                 f"{_last_line(proc.stderr)}", _code_of(proc.returncode))
             r = json.loads(lines[-1])
             runs[c].append(r)
             if not args.json:
@@ -233,7 +259,32 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args = p.parse_args(argv)
     if args.rounds < 1:
         p.error("--rounds must be >= 1")
+    for name in ("duration", "rate", "telemetry_rate_hz"):
+        value = getattr(args, name)
+        if value is not None and not value > 0:
+            p.error(f"--{name.replace('_', '-')} {value}: must be > 0")
+    for name in ("suf_rate", "gil_switch_us", "loop_cpu", "telemetry_priority"):
+        value = getattr(args, name)
+        if value is not None and not value >= 0:
+            p.error(f"--{name.replace('_', '-')} {value}: must be >= 0")
+    if args.compare is not None:
+        try:
+            compare_cases(args.compare)
+        except ValueError as exc:
+            p.error(str(exc))
     return args
+
+
+def _last_line(text: str) -> str:
+    """The last non-empty line of a child's stderr (its one-line error message)."""
+    lines = [ln for ln in text.splitlines() if ln.strip()]
+    return lines[-1][-500:] if lines else "(no message)"
+
+
+def _code_of(child_code: int) -> int:
+    """Pass a child's usage / hardware / simulator code on, anything else is a runtime fault."""
+    return child_code if child_code in (EXIT_USAGE, EXIT_NO_HARDWARE, EXIT_SIM_DOWN) \
+        else EXIT_RUNTIME_FAULT
 
 
 def stalled_subscriber(endpoint: str, robot: str) -> int:
@@ -248,11 +299,11 @@ def stalled_subscriber(endpoint: str, robot: str) -> int:
     sub = session.declare_subscriber(topic_key(robot, "*"), lambda _sample: got.set())
     if not got.wait(300.0):
         print("stalled subscriber: no telemetry within 300 s", file=sys.stderr)
-        return 1
+        return EXIT_NO_ANSWER
     os.kill(os.getpid(), signal.SIGSTOP)
     sub.undeclare()  # only reached after SIGCONT
     session.close()
-    return 0
+    return EXIT_OK
 
 
 def _proc_state(pid: int) -> str:
@@ -329,8 +380,8 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> dict[str, Any
                     probe.kill()
                     probe.wait(timeout=10)
         if not summary.exists():
-            raise RuntimeError(f"run_robot wrote no summary (exit {proc.returncode}): "
-                               f"{proc.stderr[-2000:]}")
+            raise BenchError(f"run_robot wrote no summary (exit {proc.returncode}): "
+                             f"{_last_line(proc.stderr)}", _code_of(proc.returncode))
         s = json.loads(summary.read_text())
         rrd_bytes = (Path(tmp) / "run.rrd").stat().st_size if args.viewer and \
             (Path(tmp) / "run.rrd").exists() else None
@@ -374,10 +425,21 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> dict[str, Any
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run and print."""
+    """Run and print; returns the exit code (one line on stderr for an expected error)."""
     args = parse_args(argv)
     if args.stalled_subscriber:
         return stalled_subscriber(args.stalled_subscriber, args.robot_name)
+    try:
+        return _main(args)
+    except BenchError as exc:
+        print(f"bench_realtime: {exc}", file=sys.stderr)
+        return exc.code
+    except HalError as exc:  # no network namespace (root, iproute2)
+        print(f"bench_realtime: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+def _main(args: argparse.Namespace) -> int:
     if args.compare:
         res = compare(args)
         if not args.json:
@@ -389,7 +451,7 @@ def main(argv: list[str] | None = None) -> int:
                           f"{v['base_percent']:.2f} %: diff {v['diff_percent']:+.2f} ± "
                           f"{2 * v['se_percent']:.2f} % (2 se) -> {v['verdict']}")
         print(json.dumps(res))
-        return 0
+        return EXIT_OK
     out = run(args)
     if not args.json:
         print(f"realtime {args.duration:.0f} s at {args.rate:.0f} Hz: deadline misses "
@@ -409,7 +471,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"{-1e3 * MATCH_WINDOW_S[0]:.0f} ms before / {1e3 * MATCH_WINDOW_S[1]:.0f} ms "
                   f"after): {out['overruns_own']} = {out['own_miss_percent']:.2f} %")
     print(json.dumps(out))
-    return 0
+    return EXIT_OK
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ fallbacks per backend (``nb``, ``ipm``);
 from __future__ import annotations
 
 import argparse
+import sys
 from typing import Any
 
 import numpy as np
@@ -88,10 +89,18 @@ def main(n: int, seed: int, as_json: bool) -> None:
         write_json_line(res)
 
 
-if __name__ == "__main__":
+def cli(argv: list[str] | None = None) -> int:
+    """Parse the arguments, run, print; returns the exit code (2: a bad value)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=30, help="configurations per case")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", action="store_true", help="figures as JSON on the last line")
-    a = ap.parse_args()
+    a = ap.parse_args(argv)
+    if a.n < 1:
+        ap.error(f"--n {a.n}: at least 1 configuration")
     main(a.n, a.seed, a.json)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(cli())

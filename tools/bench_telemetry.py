@@ -172,7 +172,7 @@ class SnapshotPool:
 
     def build(self, tick: int, t_s: float, stage_times_s: Mapping[str, float],
               misses: int) -> Any:
-        """Build tick ``tick``'s snapshot via :func:`snapshot_from_loop` (the integrator's path)."""
+        """Build tick ``tick``'s snapshot via :func:`snapshot_from_loop` (as the runtime does)."""
         from deploy.telemetry.robot_link import snapshot_from_loop
 
         s = self.snaps[tick % len(self.snaps)]
@@ -680,7 +680,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--fifo", type=int, default=0, metavar="PRIORITY",
                    help="run the loop thread under SCHED_FIFO at this priority (0: off)")
     p.add_argument("--gc-freeze", action="store_true",
-                   help="gc.freeze() after start-up (what run_robot should do before its loop)")
+                   help="gc.freeze() after start-up (as the robot runtime does before its loop)")
     p.add_argument("--switch-interval-us", type=float, default=0.0,
                    help="sys.setswitchinterval for the loop's process [µs] (0: Python's 5000)")
     p.add_argument("--viewer-nice", type=int, default=10,
@@ -712,6 +712,13 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         p.error(f"--work-us {a.work_us:g} leaves no time in a {1e6 / a.rate:g} µs period")
     if a.probe and (a.connect is None or a.out is None or a.rrd is None or a.ready_file is None):
         p.error("--_probe needs --connect, --out, --rrd and --ready-file")
+    if not (a.flood_n >= 0 and a.ring >= 1 and 0 <= a.fifo <= 99
+            and a.switch_interval_us >= 0):
+        p.error("--flood-n must be >= 0, --ring >= 1, --fifo 0..99, --switch-interval-us >= 0")
+    if not a.probe:
+        from tools.bench_common import check_robot
+
+        check_robot(p, a.robot)
     return a
 
 

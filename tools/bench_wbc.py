@@ -24,7 +24,7 @@ when the script runs:
    fresh :meth:`wbc.controller.WholeBodyController.compute` per backend, in order (warm starts
    as in the loop), with no sim thread: the controller figures to compare with the targets
    (``TARGETS_MS``), plus the thread's CPU time per call (``compute_cpu``, which preemption
-   of this shared machine does not inflate). The recordings are frozen out of the garbage
+   by other work on the machine does not inflate). The recordings are frozen out of the garbage
    collector's scans (``gc.freeze``) during the replays.
 3. ``replay_tick``: the recorded bus readings (joint states, IMU) replayed through a fresh
    :class:`RobotRuntime` whose actuators are a :class:`hal.actuator_bus.ReplayActuatorBus`
@@ -39,9 +39,9 @@ when the script runs:
    (:func:`tools.bench_common.yardstick`): divide a figure by its ``min_ms`` to compare runs of
    different days.
 
-Times are wall [ms] from ``time.perf_counter``, as median / p99 / max. The machine has 2 cores
-shared with other work: the load average is recorded with the figures; read p99 and max as
-upper bounds.
+Times are wall [ms] from ``time.perf_counter``, as median / p99 / max. The load average is
+recorded with the figures; on a machine shared with other work read p99 and max as upper
+bounds.
 """
 
 from __future__ import annotations
@@ -76,6 +76,7 @@ from hal.description import RobotDescription, load_description  # noqa: E402
 from hal.types import ImuSample, JointState  # noqa: E402
 from tools.bench_common import (  # noqa: E402
     by_group,
+    check_out_dir,
     cpu_by_thread,
     cpu_delta,
     fmt_stats,
@@ -99,8 +100,9 @@ BACKENDS = ("daqp", "proxsuite")
 RATE_HZ = 400.0
 TARGETS_MS = {"controller": {"median_ms": 0.5, "p99_ms": 1.0},
               "tick": {"median_ms": 1.0, "p99_ms": 2.0}}
-"""Targets on this 2-core machine, every phase: controller (model + build + solve) and tick."""
-MACHINE = "2-core machine, shared with other work"
+"""Targets, every phase: controller (model + build + solve) and tick."""
+MACHINE = f"{platform.machine()}, {os.cpu_count()} CPUs"
+"""The machine the figures are taken on (printed and in the JSON beside the load average)."""
 TRIAL_S = 45.0
 """Controller time bound of each closed-loop run [s] (the default trial ends before it)."""
 QUICK = {"seconds": 3.0, "minutes": 0.1, "tsid_ticks": 100}
@@ -363,9 +365,9 @@ def bench_tsid(desc: RobotDescription, n_ticks: int) -> dict[str, Any]:
         import tsid  # noqa: F401
     except ImportError as exc:
         return {"skipped": f"tsid is not importable ({exc}); pip builds it from source in about "
-                           "15 minutes here (PITFALLS: the PyPI 1.10.0 wheel crashes with pin "
-                           "4.1), so this bench does not install it. Build it from source to "
-                           "compare."}
+                           "15 minutes on 2 cores (the PyPI 1.10.0 wheel crashes with "
+                           "pinocchio 4.1), so this bench does not install it. Build it from "
+                           "source to compare."}
     try:
         return _bench_tsid_standing(desc, n_ticks)
     except Exception as exc:  # a TSID build this bench was never run against: report, go on
@@ -645,6 +647,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         ap.error(f"--memory-backend: unknown backend {args.memory_backend!r}")
     if not seconds > 0 or not minutes >= 0 or tsid_ticks < 1:
         ap.error("--seconds must be > 0, --minutes ≥ 0 and --tsid-ticks ≥ 1")
+    if args.out is not None:
+        check_out_dir(ap, args.out.parent, "--out")
     logging.basicConfig(level=logging.WARNING)
     res = run(seconds, backends, minutes, tsid_ticks, args.memory_backend)
     if not args.json or sys.stdout.isatty():

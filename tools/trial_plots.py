@@ -55,6 +55,8 @@ from hal.description import RobotDescription, load_description  # noqa: E402
 from hal.sim.bank import BankConfig, PushProfile, SimBank  # noqa: E402
 from tools.bench_common import (  # noqa: E402
     OUT,
+    check_out_dir,
+    check_robot,
     fmt_yardstick,
     loadavg,
     write_json_line,
@@ -558,6 +560,8 @@ def parse_args(argv: list[str] | None = None) -> tuple[Options, bool]:
     p.add_argument("--json", action="store_true", help="figures as JSON on the last line")
     p.add_argument("-v", "--verbose", action="store_true")
     a = p.parse_args(argv)
+    check_robot(p, a.robot)
+    check_out_dir(p, a.out_dir)
     logging.basicConfig(level=logging.INFO if a.verbose else logging.WARNING,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     return Options(out_dir=a.out_dir, quick=a.quick, robot=a.robot,

@@ -1,6 +1,6 @@
 """Strict lexicographic hierarchical QP (HQP) solver for the whole-body controller.
 
-Scheme (PITFALLS "WBC", measured on this project):
+Scheme:
 
 1. Level 0's equalities (floating-base EoM, contact accelerations; feet and prongs together are
    linearly dependent) are solved once with a rank-revealing QR: a particular solution ``x0``
@@ -234,8 +234,8 @@ class ProxsuiteBackend:
     Args:
         max_iter: Iteration cap per solve.
         eps_abs: Absolute tolerance.
-        update_preconditioner: Recompute the preconditioner on every update (PITFALLS:
-            170–250 µs more per tick; off by default, computed at first init only).
+        update_preconditioner: Recompute the preconditioner on every update (170–250 µs
+            more per tick; off by default, computed at first init only).
     """
 
     name = "proxsuite"

@@ -167,12 +167,13 @@ def setup_realtime(priority: int = 80, cpu: int | None = None,
     ``gil_switch_interval_us`` shortens how long another Python thread of this process (the
     telemetry publisher, the operator server) may keep the interpreter lock while the loop
     thread waits for it (Python's default is 5 ms, two periods at 400 Hz); None keeps it.
-    Measured with the viewer attached (tools/bench_telemetry.py, docs/telemetry.md): SCHED_FIFO
-    alone left 2.5× the detached misses, SCHED_FIFO with 200 µs none more.
+    With the viewer attached (tools/bench_telemetry.py, docs/telemetry.md) SCHED_FIFO alone
+    leaves 2.5× the detached misses, SCHED_FIFO with 200 µs no more than detached.
     SCHED_FIFO is set for the calling thread (the loop's) with ``SCHED_RESET_ON_FORK``: threads
-    and processes it starts afterwards (the telemetry publisher, Zenoh's threads, the SUF
-    worker process) run under normal scheduling instead of inheriting FIFO at the loop's
-    priority, where the SUF process starting up had starved the sim bank's actuators.
+    and processes it starts afterwards (the telemetry threads, Zenoh's threads, the SUF worker
+    process) run under normal scheduling instead of inheriting FIFO at the loop's priority,
+    where a SUF process starting up (importing pinocchio, building its model) would starve the
+    sim bank's actuators.
     Reports what worked, per item (never raises).
     """
     report: dict[str, object] = {}

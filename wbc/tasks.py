@@ -533,8 +533,8 @@ def contact_force_regularisation_task(
 ) -> Task:
     """Keep the contact forces near a reference: rows ``λ = λ_ref`` [N] (world, 3k rows).
 
-    Pure torque minimisation leaves internal forces free (PITFALLS: ±20 N sideways at 74 N
-    normal load, the feet crept); this small-weight term removes them.
+    Pure torque minimisation leaves internal forces free (±20 N sideways at 74 N normal load,
+    enough for the feet to creep); this small-weight term removes them.
     """
     A = np.zeros((layout.n_forces, layout.n))
     A[:, layout.nv :] = np.eye(layout.n_forces)

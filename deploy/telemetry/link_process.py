@@ -34,7 +34,9 @@ reads time out every 0.5 s to notice SIGTERM.
 
 The child ends when told to, on SIGTERM, or when the robot process's end of the socketpair
 closes (the robot process died): it drains the rings, publishes the final ``meta`` and closes
-its session.
+its session. Exit codes (docs/exit_codes.md): 0 done, 1 the Zenoh session could not be opened
+(e.g. the listen port is taken) or the process failed while running, 2 bad arguments or a bad
+Zenoh configuration file.
 """
 
 from __future__ import annotations
@@ -72,6 +74,7 @@ from deploy.telemetry.packing import (
 from deploy.telemetry.publisher import PublisherConfig, TelemetryPublisher
 from deploy.telemetry.schema import TelemetrySnapshot, TopicPolicy, topic_key
 from deploy.telemetry.zenoh_config import ZenohConfigError, load_config, subscriber_matches
+from hal.exit_codes import EXIT_OK, EXIT_RUNTIME_FAULT, EXIT_USAGE
 
 log = logging.getLogger(__name__)
 
@@ -610,15 +613,19 @@ def serve(argv: Sequence[str] | None = None) -> int:
         cfg = publisher_config_from_json(spec["publisher"])
     except (ValueError, KeyError, TypeError, OSError) as exc:
         chan.send({"op": "error", "message": f"bad arguments: {exc}"})
-        return 2
+        return EXIT_USAGE
     try:
         conf = load_config(spec.get("zenoh_config"), listen=spec.get("listen") or None)
+    except ZenohConfigError as exc:
+        chan.send({"op": "error", "message": f"zenoh configuration: {exc}"})
+        return EXIT_USAGE
+    try:
         session = zenoh.open(conf)
-    except (zenoh.ZError, ZenohConfigError) as exc:
+    except zenoh.ZError as exc:
         chan.send({"op": "error", "message":
                    f"zenoh session: cannot open with listen {spec.get('listen')}: {exc} "
                    f"(is the port taken?)"})
-        return 2
+        return EXIT_RUNTIME_FAULT
     reader = SnapshotReader(rings)
     publisher = TelemetryPublisher(session, str(spec["robot"]), cfg)
 
@@ -684,7 +691,7 @@ def serve(argv: Sequence[str] | None = None) -> int:
     session.close()
     rings.close()
     chan.close()
-    return 0
+    return EXIT_OK
 
 
 def _wait_close(chan: Channel, stop: threading.Event, final: dict[str, Any]) -> None:
@@ -711,7 +718,7 @@ def _main() -> None:
         code = serve()
     except Exception:
         logging.getLogger(__name__).exception("telemetry process failed")
-        code = 1
+        code = EXIT_RUNTIME_FAULT
     sys.exit(code)
 
 

@@ -93,7 +93,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--physics-dt", type=float, default=0.0005, help="physics step [s]")
     p.add_argument("--duration", type=float, default=None,
                    help="sim time to run [s]; without it the bank runs until SIGINT/SIGTERM")
-    p.add_argument("--lockstep-timeout", type=float, default=0.5,
+    p.add_argument("--lockstep-timeout", type=float, default=2.0,
                    help="lockstep: advance anyway after this long without a full command "
                         "set, once commands have started [s]")
     p.add_argument("--scenario", type=Path, default=None,
@@ -201,7 +201,7 @@ def bank_config_from(scenario: Mapping[str, Any],
                      initial: tuple[float, tuple[float, ...]] | None,
                      desc: RobotDescription, *, mode: Literal["lockstep", "realtime"] = "lockstep",
                      rate_hz: float = 400.0,
-                     physics_dt_s: float = 0.0005, lockstep_timeout_s: float = 0.5,
+                     physics_dt_s: float = 0.0005, lockstep_timeout_s: float = 2.0,
                      seed: int = 0) -> BankConfig:
     """Build the bank configuration from a scenario and the bank's timing.
 

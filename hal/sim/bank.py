@@ -118,7 +118,10 @@ class BankConfig:
         physics_dt_s: MuJoCo / actuator-rate step [s]; the period must be a whole number of
             steps.
         lockstep_timeout_s: In lockstep, advance anyway after this long without a full set of
-            commands [s] (then the actuator watchdogs see the silence).
+            commands [s] (then the actuator watchdogs see the silence). A liveness guard only:
+            a controller tick that takes longer (first-call costs, a loaded machine) makes the
+            physics advance on stale commands and the run is no longer reproducible, so it is
+            long (2 s) and counted (``lockstep_timeouts``).
         initial_base_height_m: Base height at start [m]; ``None`` = standing height + 5 mm.
         initial_q_joints_rad: Joint positions at start; ``None`` = the standing pose.
         push: Optional push on the base.
@@ -136,7 +139,7 @@ class BankConfig:
     mode: Mode = "lockstep"
     control_rate_hz: float = 400.0
     physics_dt_s: float = 0.0005
-    lockstep_timeout_s: float = 0.5
+    lockstep_timeout_s: float = 2.0
     initial_base_height_m: float | None = None
     initial_q_joints_rad: tuple[float, ...] | None = None
     push: PushProfile | None = None

@@ -1,4 +1,4 @@
-"""Bus-load formulas (the issue's budget figures) and the load meter, with an injected clock."""
+"""Bus-load formulas (frame lengths, the bus budget) and the load meter, with an injected clock."""
 
 from __future__ import annotations
 
@@ -32,7 +32,7 @@ class FakeClock:
         return self.t
 
 
-# ------------------------------------------------------------------------------ the issue's figures
+# ------------------------------------------------------------------- frame lengths and the budget
 
 
 def test_classic_8_byte_frame_is_135_bits() -> None:

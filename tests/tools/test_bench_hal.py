@@ -18,7 +18,7 @@ def test_quick_run_prints_one_json_object_on_the_last_line(capsys: pytest.Captur
     r = json.loads(out.strip().splitlines()[-1])
     assert {"date", "machine", "codec", "driver_tick", "round_trip", "sim_lockstep",
             "sim_realtime", "bus_load"} <= set(r)
-    assert r["machine"] == "2-core machine, shared with other work"
+    assert r["machine"] == bench_hal.MACHINE and "CPUs" in r["machine"]
 
     codec = r["codec"]
     for frame in ("command", "state"):

@@ -123,3 +123,26 @@ def test_compare_cases_are_the_known_ones_or_refused():
     for bad in ("viewers", "viewer@direct", "detached@thread", ""):
         with pytest.raises(ValueError, match="--compare case"):
             case_flags(bad)
+
+
+@pytest.mark.parametrize("argv", [["--compare", "viewers,none"], ["--compare", "viewer"],
+                                  ["--duration", "0"], ["--rate", "-400"],
+                                  ["--suf-rate", "-1"], ["--rounds", "0"]])
+def test_bad_values_are_usage_errors(argv, capsys):
+    from hal.exit_codes import EXIT_USAGE
+    from tools.bench_realtime import parse_args
+
+    with pytest.raises(SystemExit) as exc:
+        parse_args(argv)
+    assert exc.value.code == EXIT_USAGE
+    assert "Traceback" not in capsys.readouterr().err
+
+
+def test_a_failed_child_passes_its_table_code_on():
+    from hal.exit_codes import EXIT_NO_HARDWARE, EXIT_RUNTIME_FAULT, EXIT_USAGE
+    from tools.bench_realtime import _code_of, _last_line
+
+    assert _code_of(EXIT_USAGE) == EXIT_USAGE
+    assert _code_of(EXIT_NO_HARDWARE) == EXIT_NO_HARDWARE
+    assert _code_of(-9) == EXIT_RUNTIME_FAULT and _code_of(1) == EXIT_RUNTIME_FAULT
+    assert _last_line("a\nrun_robot: bad --rate\n\n") == "run_robot: bad --rate"

@@ -18,6 +18,7 @@ from deploy.telemetry.link_process import LinkProcess, LinkProcessError
 from deploy.telemetry.packing import RingSizes
 from deploy.telemetry.publisher import PublisherConfig
 from deploy.telemetry.zenoh_config import free_tcp_port, load_config, tcp_endpoint
+from hal.exit_codes import EXIT_RUNTIME_FAULT
 from tools.operator.client import send_command
 from tools.synthetic_telemetry import SyntheticTelemetry
 
@@ -148,7 +149,7 @@ def test_a_taken_port_fails_start_with_the_childs_reason(make_link, tmp_path):
         with pytest.raises(LinkProcessError, match="is the port taken"):
             link.start()
         link.stop()
-        assert link.exit_code == 2
+        assert link.exit_code == EXIT_RUNTIME_FAULT
 
 
 def test_commands_are_forwarded_to_the_robot_process_handler(make_link):

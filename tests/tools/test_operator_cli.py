@@ -10,8 +10,10 @@ from pathlib import Path
 import pytest
 
 from deploy.telemetry.operator_protocol import COMMANDS, CommandError, CommandRequest
+from deploy.telemetry.zenoh_config import free_tcp_port, tcp_endpoint
+from hal.exit_codes import EXIT_NO_ANSWER, EXIT_USAGE
 from tests.tools.help_checks import assert_help_shows_defaults
-from tools.operator.cli import EXIT_USAGE, build_parser, main
+from tools.operator.cli import build_parser, main
 
 REPO = Path(__file__).resolve().parents[2]
 DOC = REPO / "docs" / "telemetry.md"
@@ -62,3 +64,16 @@ def test_an_unknown_command_is_refused_by_the_cli_and_the_server():
     with pytest.raises(CommandError, match="unknown 'fly'"):
         CommandRequest.decode("fly", b'{"v": 1, "operator": "a"}')
     assert CommandRequest.decode("estop", b'{"v": 1, "operator": "a"}').command == "estop"
+
+
+def test_exit_codes_follow_the_table(tmp_path, capsys):
+    """Usage and configuration errors exit 2, a silent robot 5 (docs/exit_codes.md)."""
+    assert main(["status", "--user", "a", "--password-file", str(tmp_path / "none")]) \
+        == EXIT_USAGE
+    assert main(["status", "--timeout", "0"]) == EXIT_USAGE
+    assert main(["status", "--config", str(tmp_path / "missing.json5")]) == EXIT_USAGE
+    capsys.readouterr()
+    nobody = tcp_endpoint(free_tcp_port())
+    assert main(["status", "--connect", nobody, "--timeout", "0.5"]) == EXIT_NO_ANSWER
+    err = capsys.readouterr().err.strip()
+    assert nobody in err and "\n" not in err and "Traceback" not in err

@@ -22,6 +22,7 @@ from deploy.telemetry.zenoh_config import (
     load_config,
     tcp_endpoint,
 )
+from hal.exit_codes import EXIT_NO_ANSWER, EXIT_USAGE
 from tests.tools.help_checks import assert_help_shows_defaults
 from tools.viewer.app import DISPLAY_VARIABLES, HEADLESS_SPAWN_RRD, build_parser, display_available
 
@@ -90,3 +91,24 @@ def test_spawn_without_a_display_records_to_a_file_instead_of_hanging(tmp_path):
     assert rrd.stat().st_size > 0
     assert json.loads(out.strip().splitlines()[-1])["rrd"] == str(HEADLESS_SPAWN_RRD)
     assert elapsed < 90.0
+
+
+def _viewer(args: list[str], tmp_path: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "tools.viewer", *args, "--rerun-state-dir",
+                           str(tmp_path / "rerun")], cwd=REPO, capture_output=True, text=True,
+                          timeout=120)
+
+
+@pytest.mark.parametrize(("args", "code", "says"), [
+    (["--duration", "0"], EXIT_USAGE, "--duration 0.0: must be > 0"),
+    (["--password-file", "/nonexistent/pw"], EXIT_USAGE, "--password-file"),
+    (["--description", "no_such_robot"], EXIT_USAGE, "no_such_robot"),
+    (["--connect", "NOPE"], EXIT_USAGE, "configuration"),
+    (["--connect", "FREE_PORT", "--duration", "5"], EXIT_NO_ANSWER,
+     "cannot open a Zenoh session"),
+])
+def test_expected_errors_exit_with_the_table_code_and_one_line(tmp_path, args, code, says):
+    args = [tcp_endpoint(free_tcp_port()) if a == "FREE_PORT" else a for a in args]
+    out = _viewer(["--rrd", str(tmp_path / "v.rrd"), *args], tmp_path)
+    assert out.returncode == code, out.stderr[-2000:]
+    assert says in out.stderr and "Traceback" not in out.stderr, out.stderr[-2000:]

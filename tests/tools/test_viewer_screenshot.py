@@ -10,7 +10,15 @@ import time
 import psutil
 import pytest
 
-from tools.viewer.screenshot import MAX_DOMINANT, MIN_COLOURS, find_chromium, screenshot
+from hal.exit_codes import EXIT_USAGE
+from tools.viewer.screenshot import (
+    MAX_DOMINANT,
+    MIN_COLOURS,
+    find_chromium,
+    main,
+    screenshot,
+    when_fragment,
+)
 
 pytestmark = pytest.mark.skipif(find_chromium() is None,
                                 reason="chromium not installed (apt-get install -y chromium)")
@@ -78,3 +86,17 @@ def test_web_viewer_screenshot_shows_the_recording(tmp_path):
     assert len(started) == 2
     # Nothing the tool started survives it (rerun's launcher child, chromium's helpers).
     assert _live_members(set(started)) == []
+
+
+def test_a_missing_recording_is_a_usage_error_with_one_line(tmp_path, capsys):
+    assert main([str(tmp_path / "none.rrd"), str(tmp_path / "x.png")]) == EXIT_USAGE
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no such recording" in err
+    with pytest.raises(SystemExit) as exc:
+        main([str(tmp_path / "none.rrd"), str(tmp_path / "x.png"), "--at", "-1"])
+    assert exc.value.code == EXIT_USAGE
+
+
+def test_the_time_cursor_goes_into_the_viewer_url_fragment():
+    assert when_fragment("controller_time", None) == ""
+    assert when_fragment("controller_time", 19.5) == "#when=controller_time@19.5s"

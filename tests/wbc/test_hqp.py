@@ -244,7 +244,8 @@ def test_daqp_retries_a_failed_solve_cold():
     bk = DaqpBackend()
     r1 = bk.solve((1, n, n), H, -10.0 * np.ones(n), C, lb, ub, None)
     assert r1.ok and np.allclose(r1.z, 1.0)  # every upper bound active
-    # the kept workspace may now take at most 2 iterations: leaving 10 active rows needs more
+    # the second solve, from the kept workspace, may take at most 2 iterations: leaving 10 active
+    # rows from a cold start needs more
     for model in bk._models.values():
         model.settings = {**bk.settings, "iter_limit": 2}
     r2 = bk.solve((1, n, n), H, np.zeros(n), C, lb, ub, None)

@@ -1,7 +1,8 @@
 """``python -m tools.operator <command>``: send one command, print the reply.
 
-Exit codes: 0 accepted, 1 refused, 2 no answer (robot unreachable, or not authorised: access
-control drops the query), 3 bad arguments or configuration.
+Exit codes (docs/exit_codes.md): 0 accepted, 1 refused (the reply names the reason),
+2 bad arguments or configuration, 5 no answer (robot unreachable, or not authorised: access
+control drops the query).
 """
 
 from __future__ import annotations
@@ -23,10 +24,13 @@ from deploy.telemetry.zenoh_config import (
     endpoints,
     load_client_config,
 )
+from hal.exit_codes import EXIT_NO_ANSWER, EXIT_OK, EXIT_RUNTIME_FAULT, EXIT_USAGE
 from hal.help_format import DefaultsHelpFormatter
 from tools.operator.client import send_command
 
-EXIT_ACCEPTED, EXIT_REFUSED, EXIT_NO_ANSWER, EXIT_USAGE = 0, 1, 2, 3
+EXIT_ACCEPTED = EXIT_OK
+EXIT_REFUSED = EXIT_RUNTIME_FAULT
+"""A refused command: the robot answered and said no (the reply's reason says why)."""
 
 
 def commands_help(line_width: int = 88) -> str:
@@ -79,7 +83,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             args[key] = json.loads(value)
         except json.JSONDecodeError:
             args[key] = value
-    password = Path(a.password_file).read_text().strip() if a.password_file else None
+    if a.timeout <= 0:
+        print(f"--timeout {a.timeout}: must be > 0 [s]", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        password = Path(a.password_file).read_text().strip() if a.password_file else None
+    except OSError as exc:
+        print(f"--password-file: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     if a.user is not None and password is None:
         print("--user needs --password-file", file=sys.stderr)
         return EXIT_USAGE
@@ -93,7 +104,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         session = zenoh.open(conf)
     except zenoh.ZError as exc:
-        print(f"cannot open a Zenoh session to {where}: {exc} (robot running? "
+        reason = str(exc).split("  at ")[0]  # without the Rust source location
+        print(f"cannot open a Zenoh session to {where}: {reason} (robot running? "
               "credentials right?)", file=sys.stderr)
         return EXIT_NO_ANSWER
     with session:

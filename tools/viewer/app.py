@@ -10,6 +10,11 @@ final ``meta`` message arrives; it then prints its counters as one JSON line.
 ``--spawn`` needs a display for the native viewer's window. Without one ($DISPLAY,
 $WAYLAND_DISPLAY and $WAYLAND_SOCKET unset) it records to out/viewer.rrd instead and says so:
 the native viewer would fail to open its window while the SDK kept waiting for it.
+
+Exit codes (docs/exit_codes.md): 0 done, 1 a failure while running (Rerun could not be set up,
+the web viewer's port did not open), 2 bad arguments, configuration, description or output
+path, 5 no answer (the Zenoh session to the robot could not be opened). Every code other than
+0 comes with one line on stderr.
 """
 
 from __future__ import annotations
@@ -32,8 +37,15 @@ from typing import Any
 import zenoh
 
 from deploy.telemetry.schema import META_TOPIC
-from deploy.telemetry.zenoh_config import DEFAULT_ROBOT_ENDPOINT, endpoints, load_client_config
+from deploy.telemetry.zenoh_config import (
+    DEFAULT_ROBOT_ENDPOINT,
+    ZenohConfigError,
+    endpoints,
+    load_client_config,
+)
 from hal.description import load_description
+from hal.errors import DescriptionError
+from hal.exit_codes import EXIT_NO_ANSWER, EXIT_OK, EXIT_RUNTIME_FAULT, EXIT_USAGE
 from hal.help_format import DefaultsHelpFormatter
 from tools.viewer.receiver import TelemetryReceiver
 from tools.viewer.rerun_env import prepare_rerun_environment, rerun_cli
@@ -45,6 +57,14 @@ HEADLESS_SPAWN_RRD = Path("out/viewer.rrd")
 directory)."""
 DISPLAY_VARIABLES = ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET")
 """Environment variables of which the native viewer needs one to open a window."""
+
+
+class ViewerError(Exception):
+    """An expected failure of the viewer: the message for stderr and the exit code."""
+
+    def __init__(self, message: str, code: int) -> None:
+        super().__init__(message)
+        self.code = code
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -98,9 +118,25 @@ def display_available(env: Mapping[str, str] | None = None) -> bool:
     return any(e.get(k) for k in DISPLAY_VARIABLES)
 
 
+def check_args(p: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Refuse values argparse cannot catch by type (exit 2 through ``p.error``)."""
+    for name in ("duration", "idle_timeout", "model_rate_hz"):
+        value = getattr(args, name)
+        if value is not None and not value > 0:
+            p.error(f"--{name.replace('_', '-')} {value}: must be > 0")
+    if args.ring < 1:
+        p.error(f"--ring {args.ring}: must be >= 1")
+    for name in ("web_port", "grpc_port"):
+        port = getattr(args, name)
+        if not 1 <= port <= 65535:
+            p.error(f"--{name.replace('_', '-')} {port}: not a TCP port (1..65535)")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point; returns the process exit code (0 ok, 2 bad arguments/config)."""
-    args = build_parser().parse_args(argv)
+    """Entry point; returns the process exit code (docs/exit_codes.md)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    check_args(parser, args)
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
     if args.spawn and not display_available():
         rrd = HEADLESS_SPAWN_RRD
@@ -118,14 +154,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGINT, _on_signal)
         signal.signal(signal.SIGTERM, _on_signal)
-    with tempfile.TemporaryDirectory(prefix="prong-rerun-") as tmp:
-        state_dir = Path(args.rerun_state_dir or tmp)
-        prepare_rerun_environment(state_dir)
-        summary = run(args, stop)
+    try:
+        with tempfile.TemporaryDirectory(prefix="prong-rerun-") as tmp:
+            state_dir = Path(args.rerun_state_dir or tmp)
+            try:
+                prepare_rerun_environment(state_dir)
+            except (OSError, RuntimeError, subprocess.SubprocessError) as exc:
+                raise ViewerError(f"cannot set up Rerun with analytics off in {state_dir}: "
+                                  f"{exc}", EXIT_RUNTIME_FAULT) from exc
+            summary = run(args, stop)
+    except ViewerError as exc:
+        print(f"viewer: {exc}", file=sys.stderr)
+        return exc.code
     if args.rrd:
         summary["rrd"] = str(args.rrd)
     print(json.dumps(summary, sort_keys=True))
-    return 0
+    return EXIT_OK
 
 
 def run(args: argparse.Namespace, stop: threading.Event) -> dict[str, Any]:
@@ -137,11 +181,26 @@ def run(args: argparse.Namespace, stop: threading.Event) -> dict[str, Any]:
     from tools.viewer.rerun_log import RerunTelemetryLogger, blueprint
 
     password = None
-    if args.password_file:
-        password = Path(args.password_file).read_text().strip()
-    conf = load_client_config(args.config, mode=args.mode, connect=args.connect,
-                              user=args.user, password=password)
-    desc = load_description(args.description or args.robot)
+    try:
+        if args.password_file:
+            password = Path(args.password_file).read_text().strip()
+    except OSError as exc:
+        raise ViewerError(f"--password-file: {exc}", EXIT_USAGE) from exc
+    try:
+        conf = load_client_config(args.config, mode=args.mode, connect=args.connect,
+                                  user=args.user, password=password)
+    except ZenohConfigError as exc:
+        raise ViewerError(f"configuration: {exc}", EXIT_USAGE) from exc
+    try:
+        desc = load_description(args.description or args.robot)
+    except DescriptionError as exc:
+        raise ViewerError(str(exc), EXIT_USAGE) from exc
+    if args.rrd:
+        try:
+            Path(args.rrd).parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ViewerError(f"--rrd {args.rrd}: cannot make its folder: {exc}",
+                              EXIT_USAGE) from exc
     rec = rr.RecordingStream(f"prong_{args.robot}")
     children: list[subprocess.Popen[bytes]] = []
     bp = blueprint()
@@ -162,7 +221,12 @@ def run(args: argparse.Namespace, stop: threading.Event) -> dict[str, Any]:
                     "api.github.com and app.rerun.io; block them in the browser, e.g. chromium "
                     "--host-resolver-rules='MAP * ~NOTFOUND, EXCLUDE 127.0.0.1' (docs/"
                     "telemetry.md)", args.web_port)
-        _wait_port("127.0.0.1", args.grpc_port, timeout_s=30.0)
+        try:
+            _wait_port("127.0.0.1", args.grpc_port, timeout_s=30.0)
+        except TimeoutError as exc:
+            os.killpg(web.pid, signal.SIGKILL)
+            web.wait(timeout=10)
+            raise ViewerError(str(exc), EXIT_RUNTIME_FAULT) from exc
         rec.connect_grpc(f"rerun+http://127.0.0.1:{args.grpc_port}/proxy",
                          default_blueprint=bp)
     logger = RerunTelemetryLogger(rec, desc, model_rate_hz=args.model_rate_hz)
@@ -187,7 +251,14 @@ def _loop(args: argparse.Namespace, stop: threading.Event, conf: Any, logger: An
           t0: float) -> dict[str, Any]:
     last_data = t0
     final = False
-    with zenoh.open(conf) as session:
+    try:
+        session = zenoh.open(conf)
+    except zenoh.ZError as exc:
+        reason = str(exc).split("  at ")[0]  # without the Rust source location
+        where = ", ".join(endpoints(conf, "connect"))
+        raise ViewerError(f"cannot open a Zenoh session to {where}: {reason} (robot running "
+                          "with --telemetry?)", EXIT_NO_ANSWER) from exc
+    with session:
         receiver = TelemetryReceiver(session, args.robot, capacity=args.ring)
         log.info("viewer subscribed to prong/%s/telemetry/** via %s", args.robot,
                  ", ".join(endpoints(conf, "connect")))

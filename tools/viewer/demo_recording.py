@@ -6,6 +6,7 @@ writing ``OUT.rrd``, publishes ``seconds`` of :class:`~tools.synthetic_telemetry
 at a multiple of real time (``--speed``), stops the link (the viewer finishes the file) and
 prints the link's counters as one JSON line. 4.5 s ends in FREE_FRONT_LEGS, the front feet
 up, the weight on the hind feet and the prongs (docs/figures/viewer.png is a real run).
+Exit codes (docs/exit_codes.md): 0 recorded, 1 the viewer failed, 2 bad arguments.
 """
 
 from __future__ import annotations
@@ -17,6 +18,9 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
+
+from hal.exit_codes import EXIT_OK, EXIT_RUNTIME_FAULT
+from tools.bench_common import check_out_dir, check_robot
 
 
 def record(rrd: Path, seconds: float = 4.5, *, robot: str = "anymal_b", rate_hz: float = 400.0,
@@ -66,10 +70,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--robot", default="anymal_b")
     p.add_argument("--speed", type=float, default=2.0, help="times real time")
     a = p.parse_args(argv)
+    if not (a.seconds > 0 and a.speed > 0):
+        p.error("--seconds and --speed must be > 0")
+    check_robot(p, a.robot)
+    check_out_dir(p, a.rrd.parent, "rrd")
     stats = record(a.rrd, a.seconds, robot=a.robot, speed=a.speed)
     print(json.dumps(stats, sort_keys=True, default=str))
     viewer = stats.get("viewer") or {}
-    return 0 if viewer.get("exit_code") == 0 else 1
+    if viewer.get("exit_code") != 0:
+        print(f"demo_recording: the viewer exited with code {viewer.get('exit_code')}",
+              file=sys.stderr)
+        return EXIT_RUNTIME_FAULT
+    return EXIT_OK
 
 
 if __name__ == "__main__":

@@ -33,8 +33,26 @@ _IN_CONTACT = (40, 200, 80)
 _NO_CONTACT = (150, 150, 150)
 
 
+SUF_COLOUR = (40, 110, 220)
+THRESHOLD_COLOURS = {"warn": (230, 150, 20), "lower": (200, 30, 30)}
+"""Colours of the SUF line and its thresholds (the SUF view names them in its title)."""
+
+
 def blueprint() -> rrb.Blueprint:
-    """Lay out the views: 3-D robot and contacts, torques, SUF, RFP, timing, and the text logs."""
+    """Lay out the views: 3-D robot and contacts, torques, SUF, RFP, timing, and the text logs.
+
+    Each time-series view holds one unit (the unit is in its name): N·m, N, s, °C, fraction
+    of the bit rate, counts. The plot legends are off: a Rerun legend is drawn inside the plot
+    (in one of its corners) and with 5 to 26 series it hides part of the data. The series are
+    named on hover and in the blueprint panel; the titles say which colour is which where
+    that is needed to read the plot.
+    """
+    no_legend = rrb.PlotLegend(visible=False)
+
+    def plot(origin: str, name: str, contents: list[str] | None = None) -> rrb.TimeSeriesView:
+        return rrb.TimeSeriesView(origin=origin, name=name, plot_legend=no_legend,
+                                  contents=contents or ["+ $origin/**"])
+
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
@@ -48,14 +66,23 @@ def blueprint() -> rrb.Blueprint:
                 row_shares=[3, 1],
             ),
             rrb.Vertical(
-                rrb.TimeSeriesView(origin="joints", name="Joint torques [N·m] and limits"),
-                rrb.TimeSeriesView(origin="suf", name="SUF [N] and thresholds"),
-                rrb.TimeSeriesView(origin="timing", name="Tick stages [s]"),
+                plot("joints", "Joint torques [N·m]: commanded, measured, ±limit (red)"),
+                plot("suf", "SUF [N] (blue), warn (orange) and lower (red) thresholds",
+                     ["+ $origin/value", "+ $origin/threshold/**"]),
+                plot("timing", "Tick stages [s]", ["+ $origin/**",
+                                                   "- $origin/deadline_misses"]),
             ),
             rrb.Vertical(
                 rrb.Spatial3DView(origin="rfp", name="RFP [N] and SUF sphere"),
-                rrb.TimeSeriesView(origin="thermal", name="Temperatures [°C]"),
-                rrb.TimeSeriesView(origin="can/bus_load", name="CAN bus load [fraction]"),
+                plot("thermal", "Temperatures [°C]"),
+                rrb.Tabs(
+                    plot("can/bus_load", "CAN bus load [fraction]"),
+                    plot("timing/deadline_misses", "Deadline misses [count]"),
+                    plot("suf/age_s", "SUF age [s]"),
+                    plot("can/counters", "CAN counters [count]"),
+                    plot("telemetry/missed", "Telemetry missed [count]"),
+                    active_tab=0,
+                ),
             ),
             column_shares=[3, 2, 2],
         ),
@@ -123,7 +150,11 @@ class RerunTelemetryLogger:
                                                    colors=[(200, 30, 30), (200, 30, 30)]),
                 static=True)
         rec.log("thermal/temperature", rr.SeriesLines(names=names), static=True)
-        rec.log("suf/value", rr.SeriesLines(names=["SUF"], widths=[2.0]), static=True)
+        rec.log("suf/value", rr.SeriesLines(names=["SUF"], colors=[SUF_COLOUR], widths=[2.0]),
+                static=True)
+        for name, colour in THRESHOLD_COLOURS.items():
+            rec.log(f"suf/threshold/{name}", rr.SeriesLines(names=[name], colors=[colour]),
+                    static=True)
         rec.log("world/ground", rr.Boxes3D(centers=[[0, 0, -0.005]], sizes=[[3.0, 2.0, 0.01]],
                                            colors=[(90, 90, 90)], fill_mode="solid"),
                 static=True)

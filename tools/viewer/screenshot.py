@@ -14,12 +14,16 @@ the stream, so the picture changes until the last row is in), bounded by ``timeo
 
 Rendering: there is no GPU; the viewer runs on WebGL over SwiftShader (ANGLE's software
 renderer, ``--use-angle=swiftshader --enable-unsafe-swiftshader``). With those two flags
-``--disable-gpu`` can stay on (checked with Chromium 150: the viewer renders either way, its
-top bar says "Software rasterizer"). Recent Chromium no longer falls back to SwiftShader for
-WebGL on its own, hence ``--enable-unsafe-swiftshader`` (not tried without it).
+``--disable-gpu`` can stay on (Chromium 150: the viewer renders either way, its top bar says
+"Software rasterizer"). Chromium does not fall back to SwiftShader for WebGL by itself, hence
+``--enable-unsafe-swiftshader``.
 
 Every process is started in its own process group and killed as a group (the ``rerun``
 launcher execs a child viewer binary that would otherwise outlive ``terminate()``).
+
+Exit codes (docs/exit_codes.md): 0 written, 1 a step failed while running (server, browser,
+DevTools, still a loading screen at the timeout), 2 bad arguments, a missing recording or no
+Chromium on the machine (a configuration error: the message says how to install it).
 """
 
 from __future__ import annotations
@@ -40,6 +44,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
+
+from hal.exit_codes import EXIT_OK, EXIT_RUNTIME_FAULT, EXIT_USAGE
 
 CHROMIUM_FLAGS: tuple[str, ...] = (
     "--headless",  # Chromium >= 132: the new headless mode (same as --headless=new)
@@ -66,7 +72,7 @@ CHROMIUM_FLAGS: tuple[str, ...] = (
     "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1",
     "--dns-prefetch-disable",
 )
-"""Chromium flags: the issue's list plus SwiftShader WebGL (see the module docstring)."""
+"""Chromium flags: headless, no background traffic, SwiftShader WebGL (see the module docstring)."""
 
 
 class ScreenshotError(RuntimeError):
@@ -135,7 +141,8 @@ def stop_group(proc: subprocess.Popen[bytes], timeout_s: float = 10.0) -> None:
 
 
 def screenshot(rrd: Path, out: Path, *, width: int = 1600, height: int = 900,
-               timeout_s: float = 180.0, settle_s: float = 5.0,
+               timeout_s: float = 180.0, settle_s: float = 5.0, at_s: float | None = None,
+               timeline: str = "controller_time",
                on_spawn: Callable[[int], None] | None = None) -> ShotReport:
     """Render ``rrd`` in the Rerun web viewer and save a PNG to ``out``.
 
@@ -146,6 +153,9 @@ def screenshot(rrd: Path, out: Path, *, width: int = 1600, height: int = 900,
         height: Window height [px].
         timeout_s: Longest wait for the picture to settle [s]; the last capture is kept.
         settle_s: Interval between the captures that must be identical [s].
+        at_s: Time cursor on ``timeline`` [s] (None: the viewer follows the recording to its
+            end).
+        timeline: Timeline of ``at_s`` (a duration timeline).
         on_spawn: Called with the pid of each process started (tests watch their sockets).
 
     Raises:
@@ -181,7 +191,8 @@ def screenshot(rrd: Path, out: Path, *, width: int = 1600, height: int = 900,
                 except TimeoutError as exc:
                     raise ScreenshotError(f"rerun --serve-web: {exc}; log: "
                                           f"{_tail(tmp / 'rerun.log')}") from exc
-                proxy = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
+                proxy = f"rerun+http://127.0.0.1:{grpc_port}/proxy" + when_fragment(timeline,
+                                                                                     at_s)
                 url = (f"http://127.0.0.1:{web_port}/?url="
                        f"{urllib.parse.quote(proxy, safe='')}&renderer=webgl")
                 profile = tmp / "chromium-profile"
@@ -208,6 +219,17 @@ def screenshot(rrd: Path, out: Path, *, width: int = 1600, height: int = 900,
     colours, dominant = image_stats(png)
     return ShotReport(out, seconds, captures, settled, [p.pid for p in procs], colours,
                       dominant, external)
+
+
+def when_fragment(timeline: str, at_s: float | None) -> str:
+    """The viewer-URL fragment that puts the time cursor at ``at_s`` [s] on ``timeline``.
+
+    Rerun's viewer URLs take ``#when=<timeline>@<time>`` (a duration as ``<seconds>s``); the
+    viewer opens paused there instead of following the recording to its end.
+    """
+    if at_s is None:
+        return ""
+    return f"#when={timeline}@{at_s:g}s"
 
 
 def _tail(path: Path, n: int = 1500) -> str:
@@ -369,8 +391,8 @@ MAX_DOMINANT = 0.9
 def looks_rendered(png: bytes) -> bool:
     """True when a capture shows the viewer's panels, not the blank or loading page.
 
-    The page before the wasm viewer runs is one or two flat colours (measured: 2 colours,
-    94 % one colour); the viewer with a recording has thousands of colours (shaded 3-D,
+    The page before the wasm viewer runs is one or two flat colours (2 colours, 94 % one
+    colour); the viewer with a recording has thousands of colours (shaded 3-D,
     anti-aliased plots and text: about 14 000, at most 70 % one colour).
     """
     colors, dominant = image_stats(png)
@@ -388,18 +410,34 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--timeout", type=float, default=180.0, help="longest render wait [s]")
     p.add_argument("--settle", type=float, default=5.0,
                    help="interval of the identical captures that end the wait [s]")
+    p.add_argument("--at", type=float, default=None, metavar="SECONDS",
+                   help="time cursor on --timeline [s] (default: the end of the recording)")
+    p.add_argument("--timeline", default="controller_time", help="timeline of --at")
     a = p.parse_args(argv)
+    for name in ("width", "height", "timeout", "settle"):
+        if not getattr(a, name) > 0:
+            p.error(f"--{name} {getattr(a, name)}: must be > 0")
+    if a.at is not None and not a.at >= 0:
+        p.error(f"--at {a.at}: must be >= 0 [s]")
+    try:
+        a.out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        print(f"screenshot: cannot make the folder of {a.out}: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     try:
         rep = screenshot(a.rrd, a.out, width=a.width, height=a.height, timeout_s=a.timeout,
-                         settle_s=a.settle)
-    except (FileNotFoundError, ScreenshotError) as exc:
+                         settle_s=a.settle, at_s=a.at, timeline=a.timeline)
+    except FileNotFoundError as exc:
         print(f"screenshot: {exc}", file=sys.stderr)
-        return 1
+        return EXIT_USAGE
+    except ScreenshotError as exc:
+        print(f"screenshot: {exc}", file=sys.stderr)
+        return EXIT_RUNTIME_FAULT
     print(json.dumps({"path": str(rep.path), "seconds": round(rep.seconds, 1),
                       "captures": rep.captures, "settled": rep.settled,
                       "colours": rep.colours, "dominant": round(rep.dominant, 3),
                       "refused_urls": rep.refused_urls}))
-    return 0
+    return EXIT_OK
 
 
 if __name__ == "__main__":

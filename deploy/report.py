@@ -39,6 +39,11 @@ class RunStats:
         self.height_last_m = math.nan
         self.lower_requests = 0
         self.suf_min_N = math.inf
+        self.ext_max_N = 0.0
+        self.ext_max_at_s = math.nan
+        self.ext_std_max_N = 0.0
+        self.relaxed_ticks: dict[str, int] = {}
+        self.first_relaxed_s = math.nan
 
     def add(self, rec: TickRecord) -> None:
         """Account for one tick."""
@@ -47,6 +52,12 @@ class RunStats:
             self.suf_min_N = float(rec.suf.suf_N)
         if rec.lower_requested:
             self.lower_requests += 1
+        ext = rec.ext
+        if ext is not None and ext.valid:
+            f = ext.force_norm_N
+            if f > self.ext_max_N:
+                self.ext_max_N, self.ext_max_at_s = f, rec.t_s
+            self.ext_std_max_N = max(self.ext_std_max_N, float(ext.force_std_N.max()))
         if rec.safe_path:
             self.safe_path_ticks += 1
             return
@@ -58,6 +69,10 @@ class RunStats:
             np.maximum(self.max_abs_tau_cmd_Nm, tau, out=self.max_abs_tau_cmd_Nm)
             for s in out.level_status:
                 self.level_status_counts[s] = self.level_status_counts.get(s, 0) + 1
+            if out.relaxed is not None:
+                self.relaxed_ticks[out.relaxed] = self.relaxed_ticks.get(out.relaxed, 0) + 1
+                if math.isnan(self.first_relaxed_s):
+                    self.first_relaxed_s = rec.t_s
         else:  # a controller without a torque output (joint PD): the measured torques
             self.max_abs_tau_ratio = max(
                 self.max_abs_tau_ratio, float((np.abs(rec.state.tau) / self.tau_max).max()))
@@ -73,7 +88,13 @@ class RunStats:
             "max_abs_tau_cmd_Nm": self.max_abs_tau_cmd_Nm.tolist(),
             "level_status_counts": dict(self.level_status_counts),
             "safe_path_ticks": self.safe_path_ticks,
+            "lower_requests": self.lower_requests,
             "suf_min_N": finite_or_none(self.suf_min_N),
+            "external_force": {"max_N": self.ext_max_N,
+                               "max_at_s": finite_or_none(self.ext_max_at_s),
+                               "noise_std_max_N": self.ext_std_max_N},
+            "relaxed_ticks": dict(self.relaxed_ticks),
+            "first_relaxed_s": finite_or_none(self.first_relaxed_s),
             "base_height_est_m": {"min": finite_or_none(self.height_min_m),
                                   "max": finite_or_none(self.height_max_m),
                                   "last": finite_or_none(self.height_last_m)},

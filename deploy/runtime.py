@@ -24,6 +24,7 @@ import contextlib
 import gc
 import json
 import logging
+import math
 import os
 import shutil
 import signal
@@ -63,6 +64,7 @@ from safety.suf_worker import SufProcessWorker
 from safety.supervisor import SafetyConfig, Supervisor
 from wbc.controller import WholeBodyController
 from wbc.estimator import StateEstimator
+from wbc.external_wrench import ExternalWrenchObserver, ObserverConfig
 from wbc.joint_pd import JointPdStand
 from wbc.loop import FixedRateLoop, LoopStats, StageTimer, setup_realtime
 from wbc.model import RobotModel, build_model
@@ -143,6 +145,9 @@ class RuntimeConfig:
         warmup_ticks: Controller calls before enabling (first-call costs paid early).
         pace: Loop pacing override: ``bus`` runs ticks back to back (a replay), ``realtime``
             on the deadline schedule (None: from ``sim`` and ``sim_mode``).
+        observer: External-wrench observer tuning (None: no observer, no feed-forward, no
+            push check).
+        feedforward: The controller resists the estimated external wrench.
     """
 
     robot: str = "anymal_b"
@@ -170,6 +175,8 @@ class RuntimeConfig:
     silence_timeout_s: float | None = None
     warmup_ticks: int = 20
     pace: Literal["bus", "realtime"] | None = None
+    observer: ObserverConfig | None = field(default_factory=ObserverConfig)
+    feedforward: bool = True
 
     @property
     def pacing(self) -> Literal["bus", "realtime"]:
@@ -294,6 +301,8 @@ class RobotRuntime:
             self.supervisor = Supervisor(self.desc.joint_names, self.desc.tau_max_Nm,
                                          self.desc.actuator.max_temperature_C, cfg.safety)
             self.estimator = StateEstimator(self.rm, cfg.rate_hz)
+            self.observer = (ExternalWrenchObserver(self.rm, cfg.observer)
+                             if cfg.observer is not None else None)
             self.phases: PhaseManager | None = None
             self.script: ScriptRunner | None = None
             self.wbc: WholeBodyController | None = None
@@ -378,9 +387,10 @@ class RobotRuntime:
             self.script, self.mailbox, suf=self.suf_worker,
             suf_every=max(1, round(cfg.rate_hz / 50.0)), n_joints=self.desc.n_joints,
             receive_timeout_s=2.0 if cfg.pacing == "bus" else 0.0, timer=self.timer,
-            loop_stats=self.loop_stats, publish=self.tap)
+            loop_stats=self.loop_stats, publish=self.tap, observer=self.observer,
+            feedforward=cfg.feedforward)
         try:
-            state, imu = bus.receive(timeout_s=0.5)
+            state, imu = self._first_reading(bus, timeout_s=5.0)
             self._warm_up(state, imu)
             bus.enable(timeout_s=5.0)
         except HalError as exc:
@@ -458,6 +468,26 @@ class RobotRuntime:
                                 {"warn": sup.suf_warn_N, "lower": sup.suf_lower_N})
         log.info("telemetry on %s%s", self.listen,
                  f", recording to {tcfg.rrd}" if tcfg.rrd else "")
+
+    def _first_reading(self, bus: ActuatorBus, timeout_s: float) -> tuple[JointState, ImuSample]:
+        """Receive until every actuator and the IMU have reported once (or raise HalError).
+
+        The first tick must not start from joints that have not reported yet (their
+        positions would read 0: straight legs, a base estimated 10 cm too high).
+        """
+        deadline = time.monotonic() + timeout_s
+        while True:
+            state, imu = bus.receive(timeout_s=0.05)
+            joints_in = bool(np.isfinite(state.stamp_s).all())
+            imu_in = math.isfinite(imu.stamp_s)
+            if joints_in and imu_in:
+                return state, imu
+            if time.monotonic() > deadline:
+                silent = [self.desc.joint_names[j]
+                          for j in np.flatnonzero(~np.isfinite(state.stamp_s))]
+                raise HalError(f"no state within {timeout_s:.1f} s from "
+                               f"{silent + ([] if imu_in else ['the IMU'])}")
+            time.sleep(0.005)
 
     def _warm_up(self, state: JointState, imu: ImuSample) -> None:
         """Run scratch copies of the estimator, phases and controller on the first reading.
@@ -627,7 +657,9 @@ class RobotRuntime:
             out.update({"fallback_solves": self.wbc.fallback_solves,
                         "degraded_ticks": self.wbc.degraded_ticks,
                         "caps_lifted_ticks": self.wbc.caps_lifted_ticks,
-                        "last_degraded_error": self.wbc.last_degraded_error})
+                        "last_degraded_error": self.wbc.last_degraded_error,
+                        "last_relaxed_cause": self.wbc.last_relaxed})
+        out["push_ratio_max"] = sup.max_push_ratio
         out.update(self.stats.as_dict())
         if self.listen is not None:
             out["telemetry_endpoint"] = self.listen

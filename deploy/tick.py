@@ -3,7 +3,8 @@
 One call of :meth:`RobotTick.step` is one control period::
 
     1 receive      drain the buses: joint states, IMU                      (hal driver)
-    2 estimate     floating-base state from joints + IMU + contacts       (wbc estimator)
+    2 estimate     floating-base state from joints + IMU + contacts,      (wbc estimator,
+                   external wrench on the base from the joint torques      wbc.external_wrench)
     3 pre-check    operator e-stop/reset, actuator faults, staleness,     (safety supervisor)
                    tilt, temperature on this tick's live data
     4 phases       operator phase requests, the trial script, the phase   (wbc phases, script)
@@ -44,6 +45,7 @@ from safety.suf_worker import SufSample
 from safety.supervisor import SafetyEvent, Supervisor
 from wbc.controller import PhaseTargets, WbcOutput, WholeBodyController
 from wbc.estimator import StateEstimator
+from wbc.external_wrench import ExternalWrenchObserver, WrenchEstimate
 from wbc.joint_pd import JointPdStand
 from wbc.loop import LoopStats, StageTimer
 from wbc.phases import Phase, PhaseEvent, PhaseManager, Request
@@ -84,6 +86,7 @@ class TickRecord:
             [rad]); the last good estimate when this tick's failed.
         v: Estimated velocity (base-local linear [m/s] and angular [rad/s], joints [rad/s]).
         targets: What the phase logic asked of the controller (None: none this tick).
+        ext: The external-wrench estimate of this tick (a copy; None: no observer).
         wbc: The whole-body controller's output (None: not run this tick).
         command: The command sent.
         suf: The SUF worker's latest sample at this tick (None: none yet or no worker).
@@ -114,13 +117,18 @@ class TickRecord:
     events: list[TickEvent] = field(default_factory=list)
     stage_s: dict[str, float] = field(default_factory=dict)
     truth: object = None
+    ext: WrenchEstimate | None = None
 
 
 class SufFeed(Protocol):
     """The SUF worker as the tick uses it (``safety.suf_worker``)."""
 
-    def submit(self, q: npt.ArrayLike, contacts: list[str], t_s: float) -> None:
-        """Ask for the SUF of configuration ``q`` with ``contacts`` at ``t_s`` [s]."""
+    def submit(self, q: npt.ArrayLike, contacts: list[str], t_s: float,
+               direction: npt.ArrayLike | None = None) -> None:
+        """Ask for the SUF of configuration ``q`` with ``contacts`` at ``t_s`` [s].
+
+        ``direction``: also the stance's support along it (world).
+        """
         ...
 
     def latest(self) -> SufSample | None:
@@ -132,8 +140,13 @@ class Controller(Protocol):
     """Stage 5: the command of one tick from the estimate and the phase targets."""
 
     def control(self, q: FloatArray, v: FloatArray, targets: PhaseTargets | None,
-                state: JointState) -> tuple[WbcOutput | None, JointCommand]:
-        """The controller's output (None if it has none) and the actuator command."""
+                state: JointState, ext_wrench_world: FloatArray | None = None
+                ) -> tuple[WbcOutput | None, JointCommand]:
+        """The controller's output (None if it has none) and the actuator command.
+
+        ``ext_wrench_world``: the estimated external wrench on the base (force [N], moment
+        about the base origin [N·m], world) for the controller to resist (None: none).
+        """
         ...
 
 
@@ -144,11 +157,12 @@ class WbcController:
         self.wbc = wbc
 
     def control(self, q: FloatArray, v: FloatArray, targets: PhaseTargets | None,
-                state: JointState) -> tuple[WbcOutput | None, JointCommand]:
+                state: JointState, ext_wrench_world: FloatArray | None = None
+                ) -> tuple[WbcOutput | None, JointCommand]:
         """HQP solve and the joint command (torques, joint references and gains)."""
         if targets is None:
             raise ValueError("the whole-body controller needs phase targets")
-        out = self.wbc.compute(q, v, targets)
+        out = self.wbc.compute(q, v, targets, ext_wrench_world)
         return out, self.wbc.command(out, v)
 
 
@@ -159,8 +173,9 @@ class PdController:
         self.pd = pd
 
     def control(self, q: FloatArray, v: FloatArray, targets: PhaseTargets | None,
-                state: JointState) -> tuple[WbcOutput | None, JointCommand]:
-        """The PD command from the measured joint state."""
+                state: JointState, ext_wrench_world: FloatArray | None = None
+                ) -> tuple[WbcOutput | None, JointCommand]:
+        """The PD command from the measured joint state (the wrench is not used)."""
         return None, self.pd.command(state)
 
 
@@ -181,6 +196,8 @@ class RobotTick:
         timer: Stage durations.
         loop_stats: The loop's counters (deadline misses for the telemetry).
         publish: Stage 9 (None: no telemetry); must not block and must not raise.
+        observer: External-wrench observer run after the estimate (None: none).
+        feedforward: Hand the observer's estimate to the controller (once it has settled).
     """
 
     def __init__(self, bus: ActuatorBus, estimator: StateEstimator, supervisor: Supervisor,
@@ -188,7 +205,9 @@ class RobotTick:
                  script: ScriptRunner | None, mailbox: Mailbox, *, suf: SufFeed | None,
                  suf_every: int, n_joints: int, receive_timeout_s: float,
                  timer: StageTimer, loop_stats: LoopStats,
-                 publish: Callable[[TickRecord], None] | None = None) -> None:
+                 publish: Callable[[TickRecord], None] | None = None,
+                 observer: ExternalWrenchObserver | None = None,
+                 feedforward: bool = True) -> None:
         self.bus = bus
         self.estimator = estimator
         self.supervisor = supervisor
@@ -203,6 +222,8 @@ class RobotTick:
         self.timer = timer
         self.loop_stats = loop_stats
         self.publish = publish
+        self.observer = observer
+        self.feedforward = bool(feedforward)
         self.fatal: str | None = None
         """Set when the bus failed: the runtime stops the loop."""
         self.truth_probe: Callable[[int, float], object] | None = None
@@ -234,11 +255,13 @@ class RobotTick:
 
         # 2 estimate (runs on the safe path too: the pre-check judges live data)
         estimate_ok = True
+        ext: WrenchEstimate | None = None
         try:
             contacts = self.phases.contacts if self.phases is not None else []
             est = self.estimator.update(state, imu, list(contacts), t_s)
             self._q[:] = est.q
             self._v[:] = est.v
+            ext = self._observe(state, contacts, t_s) if est.ok else None
         except Exception as exc:
             estimate_ok = False
             self._q[3:7] = imu.quat_xyzw  # the tilt check still sees the IMU
@@ -263,15 +286,18 @@ class RobotTick:
                 # 4 phases
                 targets = self._phase_stage(phase_requests, t_s)
                 # 5 controller
-                out, cmd = self.controller.control(self._q, self._v, targets, state)
+                ff = self._feedforward(ext)
+                out, cmd = self.controller.control(self._q, self._v, targets, state, ff)
                 if out is not None and out.caps_lifted and self.phases is not None:
                     self.phases.release_stalled(out.caps_lifted, t_s)
                 t3 = _perf()
                 stage["control"] = t3 - t2
                 # 6 post-check
-                suf = self._suf(tick, t_s)
-                post = sup.post_check(t_s, None if out is None else out.tau_Nm,
-                                      self._phase_name(), suf)
+                suf = self._suf(tick, t_s, ext)
+                post = sup.post_check(
+                    t_s, None if out is None else out.tau_Nm, self._phase_name(), suf,
+                    ext.force_world_N if ext is not None and ext.valid
+                    and not ext.prongs_assumed else None)
                 lower = self._maybe_lower(post.request, t_s)
                 stage["supervise"] += _perf() - t3
             except Exception as exc:
@@ -302,7 +328,8 @@ class RobotTick:
             q=self._q.copy(), v=self._v.copy(), targets=targets, wbc=None if safe else out,
             command=cmd, suf=suf if suf is not None else self._latest_suf(),
             safe_path=safe, fault=sup.latched, lower_requested=lower,
-            events=self._new_events(), stage_s=stage, truth=truth)
+            events=self._new_events(), stage_s=stage, truth=truth,
+            ext=None if ext is None else ext.copy())
         for s, d in stage.items():
             timer.record(s, d)
 
@@ -318,6 +345,31 @@ class RobotTick:
         return record
 
     # ------------------------------------------------------------------ stage helpers
+    def _feedforward(self, ext: WrenchEstimate | None) -> FloatArray | None:
+        """The wrench the controller resists (world: force [N], moment [N·m]; None: none).
+
+        What the sensors observe outright: standing, the whole estimate; on the prongs the
+        push square to the prong line that rolls the robot about them (the rest of the
+        estimate depends on the commanded prong forces: feeding it back would close a loop
+        through the controller's own commands).
+        """
+        if not self.feedforward or ext is None or not ext.valid:
+            return None
+        if not ext.prongs_assumed:
+            return ext.observed_wrench_world
+        return np.concatenate([ext.line_push_world_N, np.zeros(3)])
+
+    def _observe(self, state: JointState, contacts: list[str] | tuple[str, ...],
+                 t_s: float) -> WrenchEstimate | None:
+        """The external-wrench observer on this tick's estimate and measured torques."""
+        if self.observer is None:
+            return None
+        last = self._wbc_last
+        prongs = None
+        if last is not None:
+            prongs = {n: f for n, f in last.forces_N.items() if n in self.observer.prong_names}
+        return self.observer.update(self._q, self._v, state.tau, list(contacts), t_s, prongs)
+
     def _serve_safety(self, p: Pending, t_s: float) -> bool:
         """Answer ``p`` if it is the supervisor's; False leaves it to the phase stage."""
         sup = self.supervisor
@@ -359,12 +411,14 @@ class RobotTick:
         forces = self._wbc_last.forces_N if self._wbc_last is not None else None
         return ph.targets(t_s, self._q, self._v, forces)
 
-    def _suf(self, tick: int, t_s: float) -> SufSample | None:
+    def _suf(self, tick: int, t_s: float, ext: WrenchEstimate | None) -> SufSample | None:
         if self.suf is None:
             return None
         if tick % self.suf_every == 0:
             contacts = self.phases.contacts if self.phases is not None else []
-            self.suf.submit(self._q, list(contacts), t_s)
+            push = (ext.force_world_N if ext is not None and ext.valid
+                    and ext.force_norm_N > 1.0 else None)
+            self.suf.submit(self._q, list(contacts), t_s, push)
         return self.suf.latest()
 
     def _latest_suf(self) -> SufSample | None:
@@ -375,7 +429,7 @@ class RobotTick:
         ph = self.phases
         if request != "lower" or ph is None or ph.phase is not Phase.STAND:
             return False
-        ok, _ = ph.request(Request.LOWER, t_s)
+        ok, _ = ph.request(Request.LOWER, t_s, urgent=True)
         if ok and self.script is not None:
             self.script.skip_phase(Phase.STAND)
         return ok

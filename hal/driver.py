@@ -175,7 +175,11 @@ class ActuatorDriver:
         self._last_rx = dict.fromkeys(self.buses, -np.inf)
         # per bus: time of the oldest send not followed by any received frame (inf: none)
         self._waiting_since = dict.fromkeys(self.buses, np.inf)
-        self._imu_parts = {"quat": -1.0, "gyro": -1.0, "accel": -1.0}
+        self._imu_fresh: set[codec.FrameKind] = set()
+        """IMU frame kinds (quaternion, rate, acceleration) received since the last receive."""
+        self._imu_complete = False
+        """The last period's IMU sample came whole: this period's is waited for (a silent
+        IMU is not: it would cost the whole timeout every period)."""
         self._control_seq = 0
         self._imu_frames_seen = 0
         self._heartbeat: dict[int, tuple[int, int, float]] = {}  # joint -> (nmt, seq, t)
@@ -275,25 +279,30 @@ class ActuatorDriver:
     def receive(self, timeout_s: float = 0.0) -> tuple[JointState, ImuSample]:
         """Drain every bus; wait up to ``timeout_s`` [s] until all actuators answered.
 
+        Also waits for the IMU's three frames of the period when the last period's came whole
+        (a tick on a half-received IMU sample would depend on the machine's timing).
+
         Returns the latest :class:`JointState` (with per-actuator ages at return time) and
         :class:`ImuSample`. Actuators that did not answer the last command by the deadline are
         counted as lost (their previous state stays, with its age).
         """
         deadline = self.clock() + timeout_s
         self._drain_all()
-        while self._sent_once and not self._answered.all():
+        while self._sent_once and not (self._answered.all() and self._imu_done()):
             remaining = deadline - self.clock()
             if remaining <= 0.0:
                 break
             waiting = {self._joint_bus[i] for i in np.flatnonzero(~self._answered)}
+            if not self._imu_done() and self._imu_bus in self.buses:
+                waiting.add(self._imu_bus)
             per_bus = min(remaining / max(len(waiting), 1), 0.0005)
             for b in waiting:
                 msg = self._recv(b, per_bus)
                 if msg is not None:
                     self._handle(b, msg)
                     self._drain_bus(b)
-            if self._answered.all():
-                self._drain_all()  # what came meanwhile on the other buses (the IMU's)
+            if self._answered.all() and self._imu_done():
+                self._drain_all()  # what came meanwhile on the other buses
         now = self.clock()
         if self._sent_once:
             if self.counters.imu_frames == self._imu_frames_seen:
@@ -305,6 +314,8 @@ class ActuatorDriver:
             self.state.missed[missed] += 1
             self.state.missed[self._answered] = 0
             self._answered[:] = True  # count each command's loss once
+            self._imu_complete = len(self._imu_fresh) == 3
+            self._imu_fresh.clear()
         self._update_health(now)
         np.subtract(now, self.state.stamp_s, out=self.state.age_s)
         return self.state, self.imu
@@ -423,6 +434,11 @@ class ActuatorDriver:
             imu.accel_m_s2 = np.array([a.ax, a.ay, a.az])
         imu.stamp_s = now
         self.counters.imu_frames += 1
+        self._imu_fresh.add(kind)
+
+    def _imu_done(self) -> bool:
+        """Whether the period's IMU sample is in (or none is expected: the last was not)."""
+        return not self._imu_complete or len(self._imu_fresh) == 3
 
     def _update_health(self, now: float) -> None:
         for b, since in self._waiting_since.items():

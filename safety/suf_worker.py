@@ -36,6 +36,9 @@ class SufSample:
         t_s: Controller time of the state it was computed at [s].
         contacts: The stance it was computed for.
         compute_ms: Time the computation took [ms].
+        support_N: The largest force the stance rejects along ``support_direction`` [N]
+            (NaN: not asked for, or failed).
+        support_direction: The direction it was asked for (world, unit; zeros: none).
     """
 
     suf_N: float
@@ -44,6 +47,8 @@ class SufSample:
     t_s: float
     contacts: tuple[str, ...]
     compute_ms: float
+    support_N: float = math.nan
+    support_direction: FloatArray = field(default_factory=lambda: np.zeros(3))
 
     def age_s(self, now_s: float) -> float:
         """Age relative to controller time ``now_s`` [s]."""
@@ -74,7 +79,7 @@ class SufWorker:
         self.monitor = monitor
         self.period_s = 1.0 / rate_hz
         self.stats = SufWorkerStats()
-        self._slot: tuple[FloatArray, tuple[str, ...], float] | None = None
+        self._slot: tuple[FloatArray, tuple[str, ...], float, FloatArray | None] | None = None
         self._latest: SufSample | None = None
         self._cv = threading.Condition()
         self._stop = threading.Event()
@@ -95,9 +100,14 @@ class SufWorker:
             self._thread.join(timeout_s)
             self._thread = None
 
-    def submit(self, q: npt.ArrayLike, contacts: Sequence[str], t_s: float) -> None:
-        """Offer the latest state (copied); never blocks the caller."""
-        item = (np.array(q, dtype=float), tuple(contacts), float(t_s))
+    def submit(self, q: npt.ArrayLike, contacts: Sequence[str], t_s: float,
+               direction: npt.ArrayLike | None = None) -> None:
+        """Offer the latest state (copied); never blocks the caller.
+
+        ``direction``: also compute the stance's support along it (world; e.g. the
+        estimated push's direction), see :attr:`SufSample.support_N`.
+        """
+        item = (np.array(q, dtype=float), tuple(contacts), float(t_s), _unit(direction))
         with self._cv:
             if self._slot is not None:
                 self.stats.superseded += 1
@@ -109,17 +119,25 @@ class SufWorker:
         """The last finished computation, or None."""
         return self._latest
 
-    def compute_now(self, q: npt.ArrayLike, contacts: Sequence[str], t_s: float) -> SufSample:
+    def compute_now(self, q: npt.ArrayLike, contacts: Sequence[str], t_s: float,
+                    direction: npt.ArrayLike | None = None) -> SufSample:
         """Compute synchronously (tests, tools); also updates :meth:`latest`."""
-        return self._compute(np.asarray(q, dtype=float), tuple(contacts), t_s)
+        return self._compute(np.asarray(q, dtype=float), tuple(contacts), t_s,
+                             _unit(direction))
 
-    def _compute(self, q: FloatArray, contacts: tuple[str, ...], t_s: float) -> SufSample:
+    def _compute(self, q: FloatArray, contacts: tuple[str, ...], t_s: float,
+                 direction: FloatArray | None = None) -> SufSample:
         t0 = time.perf_counter()
         try:
-            res = self.monitor.compute(q, contacts)
+            if direction is None:
+                res = self.monitor.compute(q, contacts)
+            else:
+                res = self.monitor.compute(q, contacts, support_direction=direction)
             sample = SufSample(float(res.suf_N), np.asarray(res.direction, dtype=float),
                                str(res.status), t_s, contacts,
-                               1e3 * (time.perf_counter() - t0))
+                               1e3 * (time.perf_counter() - t0),
+                               float(res.info.get("support_N", math.nan)),
+                               np.zeros(3) if direction is None else direction.copy())
             self.stats.computed += 1
         except Exception as exc:  # reported as a value: the supervisor treats it as unknown
             self.stats.errors += 1
@@ -175,9 +193,10 @@ def _suf_process_main(robot: str, monitor_factory: Callable[[str], Any], request
             continue
         if item is None:
             return
-        q, contacts, t_s = item
-        s = worker.compute_now(q, contacts, t_s)
-        results.put((s.suf_N, s.direction.tolist(), s.status, s.t_s, s.contacts, s.compute_ms))
+        q, contacts, t_s, direction = item
+        s = worker.compute_now(q, contacts, t_s, direction)
+        results.put((s.suf_N, s.direction.tolist(), s.status, s.t_s, s.contacts, s.compute_ms,
+                     s.support_N, s.support_direction.tolist()))
 
 
 class SufProcessWorker:
@@ -241,7 +260,8 @@ class SufProcessWorker:
         self._proc = None
         self._collect()
 
-    def submit(self, q: npt.ArrayLike, contacts: Sequence[str], t_s: float) -> None:
+    def submit(self, q: npt.ArrayLike, contacts: Sequence[str], t_s: float,
+               direction: npt.ArrayLike | None = None) -> None:
         """Offer the latest state; never blocks (dropped if the process is still busy)."""
         import queue
 
@@ -249,7 +269,8 @@ class SufProcessWorker:
             return
         self._last_submit = t_s
         try:
-            self._req.put_nowait((np.array(q, dtype=float), tuple(contacts), float(t_s)))
+            self._req.put_nowait((np.array(q, dtype=float), tuple(contacts), float(t_s),
+                                  _unit(direction)))
             self.stats.submitted += 1
         except queue.Full:
             self.stats.superseded += 1
@@ -259,11 +280,13 @@ class SufProcessWorker:
 
         while True:
             try:
-                suf_n, direction, status, t_s, contacts, ms = self._res.get_nowait()
+                (suf_n, direction, status, t_s, contacts, ms, support,
+                 support_dir) = self._res.get_nowait()
             except (queue.Empty, OSError, EOFError):
                 return
             self._latest = SufSample(float(suf_n), np.asarray(direction, dtype=float),
-                                     str(status), float(t_s), tuple(contacts), float(ms))
+                                     str(status), float(t_s), tuple(contacts), float(ms),
+                                     float(support), np.asarray(support_dir, dtype=float))
             self.stats.computed += 1
             if str(status).startswith("error"):
                 self.stats.errors += 1
@@ -274,3 +297,12 @@ class SufProcessWorker:
         """The last finished computation (picked up without waiting), or None."""
         self._collect()
         return self._latest
+
+
+def _unit(direction: npt.ArrayLike | None) -> FloatArray | None:
+    """``direction`` as a unit world vector, or None (none given, zero or not finite)."""
+    if direction is None:
+        return None
+    d = np.array(direction, dtype=float).reshape(3)
+    n = float(np.linalg.norm(d))
+    return d / n if math.isfinite(n) and n > 1e-9 else None

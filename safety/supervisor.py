@@ -8,10 +8,15 @@ the estimate, the controller's torques, the phase, the latest SUF) and returns a
   actuator watchdog; an actuator that missed ``max_missed`` consecutive commands; the
   torso tilted beyond ``max_tilt_rad`` (falling); a winding above its limit. The control path
   then sends damping (STYLE: a latched fault swaps in the safe controller).
-* ``request = "lower"`` while standing: the robot is close to being pushed over — its SUF (a
-  push on the torso it cannot resist) fell below ``suf_lower_N``, or the commanded torques used
-  more than ``torque_margin_lower`` of the limits for ``margin_hold_s``. Leaning on the prongs
-  makes it far more robust (the paper's point), so the supervisor asks the phase logic to lower.
+* ``request = "lower"`` while standing: the robot is close to being pushed over — the
+  estimated external force on the base (``ext_force_world_N``) reached ``push_lower_ratio`` of
+  what the stance can reject in that force's direction (the rejectable-force polytope's extent
+  along it, :attr:`safety.suf_worker.SufSample.support_N`; the SUF, its smallest extent, until
+  that is known), now or extrapolated ``push_horizon_s`` ahead along its trend; or its SUF (a
+  push on the torso it cannot resist) fell below ``suf_lower_N``; or the commanded torques
+  used more than ``torque_margin_lower`` of the limits for ``margin_hold_s``. Leaning on the
+  prongs makes it far more robust (the paper's point), so the supervisor asks the phase logic
+  to lower. The thresholds and their reasoning are in docs/safety.md.
 * warnings (events only): SUF below ``suf_warn_N``, temperature within 5 °C of its limit, a
   stale SUF.
 
@@ -71,6 +76,14 @@ class SafetyConfig:
         margin_hold_s: [s].
         temperature_margin_C: Warn this far below the winding limit [°C].
         startup_grace_s: Staleness is not judged before this controller time [s].
+        push_lower_ratio: Lower when the estimated push reaches this fraction of the
+            rejectable force in its direction (now or extrapolated).
+        push_min_N: Pushes smaller than this are not judged (their direction is noise) [N].
+        push_horizon_s: How far ahead the push's trend is extrapolated [s] (about the time
+            an emergency lowering needs to put weight on the prongs).
+        push_trend_window_s: Time constant of the trend's smoothing [s].
+        max_support_angle_rad: The support sample is used when it was computed for a
+            direction within this angle of the current push; otherwise the SUF is [rad].
     """
 
     max_missed: int = 20
@@ -82,6 +95,11 @@ class SafetyConfig:
     margin_hold_s: float = 0.2
     temperature_margin_C: float = 5.0
     startup_grace_s: float = 0.05
+    push_lower_ratio: float = 0.7
+    push_min_N: float = 15.0
+    push_horizon_s: float = 0.3
+    push_trend_window_s: float = 0.1
+    max_support_angle_rad: float = 0.35
 
 
 @dataclass
@@ -116,8 +134,15 @@ class Supervisor:
         self.n_events = 0
         """Events raised since start (``events`` keeps only the last 512)."""
         self.lower_requests = 0
+        self.push_ratio = 0.0
+        """The last push ratio judged: estimated force / rejectable force in its direction."""
+        self.max_push_ratio = 0.0
+        """Its largest value while standing."""
+        self._push_prev: tuple[float, float] | None = None
+        self._push_rate = 0.0
         self._margin_since: float | None = None
         self._warned: set[str] = set()
+        self._faulted_sources: set[str] = set()
 
     # ------------------------------------------------------------------ operator
     def estop(self, t_s: float, who: str = "operator") -> None:
@@ -136,6 +161,7 @@ class Supervisor:
         self.latched = None
         self.estopped_by = None
         self._warned.clear()
+        self._faulted_sources.clear()
         return True, "reset"
 
     # ------------------------------------------------------------------ checks
@@ -146,9 +172,13 @@ class Supervisor:
         self.n_events += 1
         return e
 
-    def _latch(self, t: float, source: str, msg: str) -> SafetyEvent:
+    def _latch(self, t: float, source: str, msg: str) -> SafetyEvent | None:
+        """Latch a fault (the first one stays latched); an event once per source."""
         if self.latched is None:
             self.latched = f"{source}: {msg}"
+        elif source in self._faulted_sources:
+            return None
+        self._faulted_sources.add(source)
         return self._event(t, Severity.FAULT, source, msg)
 
     def _warn_once(self, t: float, key: str, source: str, msg: str) -> SafetyEvent | None:
@@ -157,12 +187,18 @@ class Supervisor:
         self._warned.add(key)
         return self._event(t, Severity.WARN, source, msg)
 
-    def latch_fault(self, t_s: float, source: str, message: str) -> SafetyEvent:
+    @staticmethod
+    def _add(out: list[SafetyEvent], e: SafetyEvent | None) -> None:
+        if e is not None:
+            out.append(e)
+
+    def latch_fault(self, t_s: float, source: str, message: str) -> SafetyEvent | None:
         """Latch a fault found outside the supervisor's own checks at ``t_s`` [s].
 
         ``source`` ``controller`` (an estimator or controller error) or ``bus`` (a receive or
         send failed): the control path's state is suspect after these, so :meth:`reset` does
-        not clear them and the robot process has to be restarted.
+        not clear them and the robot process has to be restarted. Returns the event (None:
+        this source had already been reported while latched).
         """
         return self._latch(t_s, source, message)
 
@@ -177,18 +213,21 @@ class Supervisor:
         tilt is still judged.
         """
         v = SafetyVerdict()
-        if self.latched is None:
-            v.events.extend(self._faults(t_s, state, imu, np.asarray(q_est, dtype=float)))
+        # judged on live data also once a fault is latched: a robot that tilts after a
+        # controller fault is reported (once per source), though the first fault stays latched
+        v.events.extend(self._faults(t_s, state, imu, np.asarray(q_est, dtype=float)))
         if self.latched is not None:
             v.damping = True
             v.fault = self.latched
         return v
 
     def post_check(self, t_s: float, tau_cmd_Nm: npt.ArrayLike | None, phase: str,
-                   suf: SufSample | None = None) -> SafetyVerdict:
-        """Judge the controller's output: torque margin [N·m] and SUF [N] while standing.
+                   suf: SufSample | None = None,
+                   ext_force_world_N: npt.ArrayLike | None = None) -> SafetyVerdict:
+        """Judge the controller's output: torque margin [N·m], SUF [N] and push while standing.
 
-        Returns ``request = "lower"`` when the robot should lean on its prongs.
+        ``ext_force_world_N``: the estimated external force on the base (world [N]; None:
+        no estimate). Returns ``request = "lower"`` when the robot should lean on its prongs.
         """
         cfg = self.cfg
         v = SafetyVerdict()
@@ -208,6 +247,12 @@ class Supervisor:
                         f"{t_s - self._margin_since:.2f} s: lowering onto the prongs"))
             else:
                 self._margin_since = None
+        if ext_force_world_N is not None:
+            push = self._push_check(t_s, np.asarray(ext_force_world_N, dtype=float), phase,
+                                    suf)
+            if push is not None:
+                v.request = "lower"
+                v.events.append(push)
         if suf is not None and math.isfinite(suf.suf_N):
             if suf.age_s(t_s) <= cfg.max_suf_age_s:
                 if suf.suf_N < cfg.suf_lower_N and phase == "STAND":
@@ -227,6 +272,42 @@ class Supervisor:
         if v.request is not None:
             self.lower_requests += 1
         return v
+
+    def _push_check(self, t: float, force: FloatArray, phase: str,
+                    suf: SufSample | None) -> SafetyEvent | None:
+        """The push against the rejectable force in its direction (module docstring)."""
+        cfg = self.cfg
+        mag = float(np.linalg.norm(force))
+        if not math.isfinite(mag):
+            return None
+        if self._push_prev is not None:
+            t0, m0 = self._push_prev
+            dt = t - t0
+            if dt > 0.0:
+                a = min(1.0, dt / cfg.push_trend_window_s)
+                self._push_rate += a * ((mag - m0) / dt - self._push_rate)
+        self._push_prev = (t, mag)
+        if phase != "STAND" or suf is None or suf.age_s(t) > cfg.max_suf_age_s:
+            self.push_ratio = 0.0
+            return None
+        limit = suf.suf_N
+        what = "SUF"
+        if mag > 1e-9 and math.isfinite(suf.support_N):
+            cos = float(force @ suf.support_direction) / mag
+            if cos >= math.cos(cfg.max_support_angle_rad):
+                limit, what = suf.support_N, "rejectable force in its direction"
+        if not (math.isfinite(limit) and limit > 0.0):
+            return None
+        ahead = mag + max(0.0, self._push_rate) * cfg.push_horizon_s
+        self.push_ratio = mag / limit
+        self.max_push_ratio = max(self.max_push_ratio, self.push_ratio)
+        if mag < cfg.push_min_N or ahead / limit < cfg.push_lower_ratio:
+            return None
+        return self._event(t, Severity.WARN, "push",
+                           f"push {mag:.0f} N (rising {max(0.0, self._push_rate):.0f} N/s) "
+                           f"at {100 * mag / limit:.0f} % of the {what} {limit:.0f} N "
+                           f"(threshold {100 * cfg.push_lower_ratio:.0f} %, "
+                           f"{cfg.push_horizon_s:.2f} s ahead): lowering onto the prongs")
 
     def check(self, t_s: float, state: JointState, imu: ImuSample, q_est: npt.ArrayLike,
               tau_cmd_Nm: npt.ArrayLike | None, phase: str,
@@ -252,27 +333,27 @@ class Supervisor:
         bad = np.flatnonzero(np.asarray(state.status) & bits)
         if bad.size:
             names = [self.joint_names[j] for j in bad]
-            out.append(self._latch(t, "actuator", f"fault or watchdog on {names}"))
+            self._add(out, self._latch(t, "actuator", f"fault or watchdog on {names}"))
         if t >= cfg.startup_grace_s:
             stale = np.flatnonzero((np.asarray(state.missed) >= cfg.max_missed)
                                    | np.isinf(np.asarray(state.age_s)))
             if stale.size:
                 names = [self.joint_names[j] for j in stale]
-                out.append(self._latch(t, "stale", f"no answer to the last "
+                self._add(out, self._latch(t, "stale", f"no answer to the last "
                                        f"{cfg.max_missed} commands from {names}"))
         if not np.all(np.isfinite(q)) or not np.all(np.isfinite(state.q)):
-            out.append(self._latch(t, "state", "non-finite state estimate or joint position"))
+            self._add(out, self._latch(t, "state", "non-finite state estimate or joint position"))
             return out
         qx, qy = float(q[3]), float(q[4])
         # tilt: angle between base z and world z: cos = 1 - 2(qx² + qy²)
         cos_tilt = 1.0 - 2.0 * (qx * qx + qy * qy)
         tilt = math.acos(max(-1.0, min(1.0, cos_tilt)))
         if tilt > cfg.max_tilt_rad:
-            out.append(self._latch(t, "tilt", f"torso tilted {math.degrees(tilt):.0f}° "
+            self._add(out, self._latch(t, "tilt", f"torso tilted {math.degrees(tilt):.0f}° "
                                    "(falling)"))
         hot = np.flatnonzero(np.asarray(state.temperature_C) > self.max_temperature_C)
         if hot.size:
-            out.append(self._latch(t, "temperature",
+            self._add(out, self._latch(t, "temperature",
                                    f"winding above {self.max_temperature_C:.0f} °C on "
                                    f"{[self.joint_names[j] for j in hot]}"))
         else:

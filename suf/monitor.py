@@ -42,6 +42,7 @@ import numpy as np
 import numpy.typing as npt
 
 from suf.blas import limit_blas_threads
+from suf.dense_lp import RayLP
 from suf.errors import SufInputError
 from suf.exact import ExactSolver, WarmStart
 from suf.methods import METHODS, SufSolver, make_solver
@@ -111,6 +112,7 @@ class SufMonitor:
         self.warm_max_jump = float(warm_max_jump)
         self._sets: dict[tuple[str, ...], _ContactSet] = {}
         self._last_key: tuple[str, ...] | None = None
+        self._ray_lp: RayLP | None = None
         if limit_blas:
             limit_blas_threads(1)
 
@@ -141,7 +143,8 @@ class SufMonitor:
         self._entry(contacts)
 
     def compute(self, q: FloatArray, contacts: Sequence[str],
-                v: FloatArray | None = None, a: FloatArray | None = None) -> SufResult:
+                v: FloatArray | None = None, a: FloatArray | None = None,
+                support_direction: FloatArray | None = None) -> SufResult:
         """SUF [N] at configuration ``q`` with ``contacts`` in stance.
 
         Args:
@@ -150,6 +153,11 @@ class SufMonitor:
             contacts: names from ``rm.contact_names`` (feet and prongs on the ground).
             v: optional (nv,) velocity (static if None), pinocchio's convention.
             a: optional (nv,) desired acceleration (static if None).
+            support_direction: optional world direction (need not be unit): the largest
+                force along it that the stance rejects (the rejectable-force polytope's
+                extent along the ray, the ``single`` metric) is added as
+                ``info["support_N"]`` [N] (0 if not even a small force is; NaN if the LP
+                failed), from the same problem.
 
         Returns:
             :class:`SufResult`; ``time_ms`` includes building the matrices; ``direction`` is
@@ -181,10 +189,24 @@ class SufMonitor:
             self._last_key = None
             res = solver.solve(prob)
         self._last_key = key
+        if support_direction is not None:
+            res.info["support_N"] = self._support(prob, support_direction)
         res.time_ms = (time.perf_counter() - t0) * 1e3
         res.info["end_effector"] = self.end_effector
         res.info["contacts"] = list(contacts)
         return res
+
+    def _support(self, prob: Any, direction: FloatArray) -> float:
+        d = np.asarray(direction, dtype=float).reshape(3)
+        if not (np.isfinite(d).all() and float(np.linalg.norm(d)) > 1e-9):
+            raise SufInputError("support_direction: expected a finite non-zero 3-vector")
+        if self._ray_lp is None:
+            self._ray_lp = RayLP()
+        self._ray_lp.load(prob)
+        out = self._ray_lp.ray(d)
+        if out.status != "optimal":
+            return 0.0 if out.status == "infeasible" else float("nan")
+        return max(0.0, float(out.value))
 
     def case_dict(self, q: FloatArray, contacts: Sequence[str]) -> dict[str, Any]:
         """A case file (:mod:`suf.case`) with the same model, contacts and limits as ``compute``.

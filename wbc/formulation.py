@@ -171,11 +171,12 @@ class StackedRows:
 
 @dataclass(frozen=True)
 class MotionRows:
-    """One motion task for :meth:`LevelBuilder.build_rows`: rows ``J q̈ = rhs`` on q̈ only.
+    """One task for :meth:`LevelBuilder.build_rows`: rows ``J q̈ = rhs`` (or ``J x = rhs``).
 
     Attributes:
         name: Task name.
-        J: (m × nv) task Jacobian (world frame rows).
+        J: (m × nv) task Jacobian (world frame rows), or (m × (nv + 3k)) rows on the whole
+            decision vector x = (q̈, λ) (a task on the contact forces).
         rhs: (m,) desired task acceleration minus the drift ``J̇ q̇`` [m/s², rad/s²].
         weight: Row weight within the level.
     """
@@ -209,8 +210,8 @@ class Regularisation:
 
     Attributes:
         torque_weight: Row weight of each joint torque [1/(N·m)] (scalar or per joint).
-        force_weight: Row weight of the contact-force regularisation [1/N] (PITFALLS: needed
-            against internal forces). Measured standing on 4 feet with torque_weight 1: 0 →
+        force_weight: Row weight of the contact-force regularisation [1/N] (needed against
+            internal forces). Standing on 4 feet with torque_weight 1: 0 →
             ±19.8 N sideways internal forces (max |τ| 8.2 N·m), 0.1 → ±19.1 N, 1.0 → ±4.2 N
             (12.4 N·m), 3.0 → ±0.6 N (13.3 N·m).
         force_ref_N: Reference contact forces (3k,) world [N]; None shares the robot's weight
@@ -416,7 +417,8 @@ class LevelBuilder:
                   motion: Sequence[Sequence[MotionRows]]) -> _Template:
         key = (tuple((c.name, c.frame_id, c.mu, c.fz_min_N, *c.normal_world.tolist())
                      for c in contacts),
-               tuple(tuple((t.name, t.J.shape[0], float(t.weight)) for t in lv) for lv in motion))
+               tuple(tuple((t.name, t.J.shape[0], t.J.shape[1], float(t.weight)) for t in lv)
+                     for lv in motion))
         hit = self._templates.get(key)
         if hit is not None:
             return hit
@@ -477,6 +479,30 @@ class LevelBuilder:
         self._templates[key] = tmpl
         return tmpl
 
+    def force_reference(self, contacts: Sequence[Contact],
+                        ext_force_world_N: FloatArray | None = None) -> FloatArray:
+        """Level 5's reference contact forces (3k,), world [N].
+
+        The regularisation's ``force_ref_N``, or the weight shared along the normals; with an
+        external force, ``share_i (weight − F)``: the push split in proportion to the normal
+        shares, every contact at the same fraction of its cone.
+        """
+        reg = self.regularisation
+        k = len(contacts)
+        if reg.force_ref_N is None:
+            ref = self._force_ref(contacts).copy()
+        else:
+            ref = np.array(reg.force_ref_N, dtype=float)
+            if ref.shape != (3 * k,):
+                raise ValueError(f"force_ref_N must have {3 * k} entries (3 per contact)")
+        if ext_force_world_N is not None and k:
+            r3 = ref.reshape(k, 3)
+            share = np.array([float(c.normal_world @ r3[i]) for i, c in enumerate(contacts)])
+            total = float(share.sum())
+            if total > 1e-9:
+                r3 -= np.outer(share / total, np.asarray(ext_force_world_N, dtype=float))
+        return ref
+
     def _force_ref(self, contacts: Sequence[Contact]) -> FloatArray:
         key = tuple((c.name, c.fz_max_N) for c in contacts)
         hit = self._force_refs.get(key)
@@ -496,6 +522,8 @@ class LevelBuilder:
         motion: Sequence[Sequence[MotionRows]],
         M: FloatArray,
         h: FloatArray,
+        ext_wrench_base: FloatArray | None = None,
+        ext_force_world_N: FloatArray | None = None,
     ) -> WbcProblem:
         """Build the same five levels as :meth:`build` from motion rows, with fewer operations.
 
@@ -515,6 +543,15 @@ class LevelBuilder:
                 swing feet). Level 5 is torque minimisation and force regularisation.
             M: Mass matrix (nv × nv), symmetric.
             h: Non-linear effects (nv,) [N, N·m].
+            ext_wrench_base: Estimated external wrench on the base (6,): force [N] and
+                moment about the base origin [N·m], both in the base frame (the generalized
+                force on the free-flyer rows). It enters the floating-base rows of the
+                dynamics, so the contact forces of the solution resist it.
+            ext_force_world_N: The same force in the world frame [N]: the force
+                regularisation's reference then shares ``weight − force`` among the contacts
+                in proportion to their normal shares (every contact at the same fraction of
+                its cone), instead of the weight alone. Without it, the reference carries the
+                weight only.
 
         Raises:
             NonFiniteInput: q or v not finite.
@@ -540,9 +577,11 @@ class LevelBuilder:
         A[:6, :nv] = M[:6]
         A[:6, nv:] = -Jc[:, :6].T
         np.negative(h[:6], out=b[:6])
+        if ext_wrench_base is not None:
+            b[:6] += ext_wrench_base
         for lv, spans in zip(motion, tmpl.motion_rows, strict=True):
             for t, (r0, r1) in zip(lv, spans, strict=True):
-                A[r0:r1, :nv] = t.J
+                A[r0:r1, : t.J.shape[1]] = t.J
                 b[r0:r1] = t.rhs
         t_a, t_b = st[4], st[5] - 3 * k
         T = A[t_a:t_b]
@@ -550,14 +589,7 @@ class LevelBuilder:
         T[:, nv:] = -Jc[:, 6:].T
         t0 = h[6:]
         np.negative(t0, out=b[t_a:t_b])
-        reg = self.regularisation
-        if reg.force_ref_N is None:
-            b[t_b:] = self._force_ref(contacts)
-        else:
-            fr = np.asarray(reg.force_ref_N, float)
-            if fr.shape != (3 * k,):
-                raise ValueError(f"force_ref_N must have {3 * k} entries (3 per contact)")
-            b[t_b:] = fr
+        b[t_b:] = self.force_reference(contacts, ext_force_world_N)
         C = tmpl.C.copy()
         C[5 * k :] = T
         lb = tmpl.lb.copy()

@@ -451,6 +451,8 @@ class HqpSolver:
             infeasibility when the previous levels left constraints exactly active.
         dual_rtol: Relative multiplier above which an active hard row is frozen as an
             equality for the lower levels.
+        slack_margin: Widening of a soft inequality row fixed at a non-zero violation
+            [N, N·m] (the row's own units; well below any physical resolution).
     """
 
     def __init__(
@@ -464,6 +466,7 @@ class HqpSolver:
         ls_first: bool = True,
         qp_margin: float = 1e-8,
         dual_rtol: float = 1e-7,
+        slack_margin: float = 1e-6,
     ) -> None:
         if isinstance(backend, str):
             if backend == "proxsuite":
@@ -481,6 +484,7 @@ class HqpSolver:
         self.ls_first = bool(ls_first)
         self.qp_margin = float(qp_margin)
         self.dual_rtol = float(dual_rtol)
+        self.slack_margin = float(slack_margin)
         self._x_prev: dict[int, FloatArray] = {}
 
     # ----------------------------------------------------------------------------------------
@@ -647,6 +651,10 @@ class HqpSolver:
             if has_in:
                 vk = CkZ @ z
                 s = np.maximum(0.0, np.maximum(vk - uk, lk - vk))
+                # a row fixed at its violation is exactly active: widen it by slack_margin so
+                # that the levels below see a set with an interior (a thin one made the
+                # backends report false infeasibility after a relaxed level)
+                s[s > 0.0] += self.slack_margin
                 C_ver = np.concatenate([C_ver, L.C])
                 lo_ver = np.concatenate([lo_ver, L.lb - s])
                 up_ver = np.concatenate([up_ver, L.ub + s])

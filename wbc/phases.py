@@ -1,6 +1,6 @@
 """Prong-contact phase logic: which contacts carry the robot and what the torso and feet track.
 
-Phases (ARCHITECTURE.md)::
+Phases (docs/architecture.md, the tick's stage 4)::
 
     STAND -> LOWER_TO_PRONGS -> ON_PRONGS -> FREE_FRONT_LEGS   (obstacle clearance)
                                          -> LEAN_FREE_LEFT_LEGS (box lift)
@@ -81,6 +81,10 @@ class PhaseConfig:
             stance; False puts it straight down where it is (stepping onto a new spot).
         min_prong_load_fraction: Each prong must carry at least this fraction of the weight
             before legs may lift.
+        emergency_lower_s: Duration of an urgent lowering (the supervisor's, against a push
+            the standing robot cannot hold) [s].
+        emergency_blend_s: Force blend of the prongs touching down in an urgent lowering [s]
+            (the push needs their friction at once).
         gains: Task gains (swing gains are the "low gains" of the freed legs).
     """
 
@@ -96,6 +100,8 @@ class PhaseConfig:
     rise_duration_s: float = 3.0
     place_at_liftoff: bool = True
     min_prong_load_fraction: float = 0.10
+    emergency_lower_s: float = 0.8
+    emergency_blend_s: float = 0.1
     gains: Gains = field(default_factory=Gains)
 
 
@@ -195,6 +201,8 @@ class PhaseManager:
         """World position of each freed foot where it lifted off [m]."""
         self._then: dict[str, MinJerk] = {}
         """A foot's next swing segment (the descent after moving back over its footprint)."""
+        self.urgent_lowering = False
+        """The current (or last) lowering is the supervisor's urgent one."""
 
     # ------------------------------------------------------------------ helpers
     def note(self, t: float, kind: str, msg: str) -> None:
@@ -218,10 +226,11 @@ class PhaseManager:
         f = self._last_forces.get(name)
         return 0.0 if f is None else float(f[2])
 
-    def _make(self, name: str, t: float) -> None:
+    def _make(self, name: str, t: float, blend_s: float | None = None) -> None:
         if name not in self.contacts:
             self.contacts.append(name)
-        self.ramps[name] = ForceRamp(0.0, self.weight_N, t, self.cfg.blend_s)
+        self.ramps[name] = ForceRamp(0.0, self.weight_N, t,
+                                     self.cfg.blend_s if blend_s is None else blend_s)
         self.swing.pop(name, None)
         self.swing_hold.pop(name, None)
         self._then.pop(name, None)
@@ -252,10 +261,12 @@ class PhaseManager:
             self._enter(Phase.ON_PRONGS, t)
 
     # ------------------------------------------------------------------ requests
-    def request(self, what: str, t: float) -> tuple[bool, str]:
+    def request(self, what: str, t: float, urgent: bool = False) -> tuple[bool, str]:
         """Ask for a transition; returns (accepted, reason).
 
         Requests: ``lower``, ``free-front-legs``, ``lean-lift-left``, ``place-feet``, ``rise``.
+        ``urgent`` (``lower`` only): lower in ``emergency_lower_s`` and blend the prongs in
+        over ``emergency_blend_s`` (the supervisor's request against a push).
         """
         ok, reason = self._check(what)
         self.note(t, "request", f"{what}: {'accepted' if ok else 'refused'} ({reason})")
@@ -265,7 +276,9 @@ class PhaseManager:
         if what == "lower":
             target = self.base_ref.copy()
             target[2] = self.prong_height - cfg.press_depth_m
-            self.base_plan = MinJerk(self.base_ref.copy(), target, t, cfg.lower_duration_s)
+            self.urgent_lowering = bool(urgent)
+            self.base_plan = MinJerk(self.base_ref.copy(), target, t,
+                                     cfg.emergency_lower_s if urgent else cfg.lower_duration_s)
             self._enter(Phase.LOWER_TO_PRONGS, t)
         elif what == "free-front-legs":
             for f in ("LF_FOOT", "RF_FOOT"):
@@ -388,7 +401,8 @@ class PhaseManager:
                      for pr in self.prongs]
             if max(clear) < cfg.touch_tolerance_m:
                 for pr in self.prongs:
-                    self._make(pr, t)
+                    self._make(pr, t, self.cfg.emergency_blend_s if self.urgent_lowering
+                               else None)
                 self.base_plan = None
                 self.note(t, "contact", "both prongs touched down "
                             f"(clearance {[round(c * 1e3, 1) for c in clear]} mm)")

@@ -527,6 +527,20 @@ class ActuatorBank:
                            if run.any() else math.inf)
         self._dirty = False
 
+    def sense(self, q: FloatArray, dq: FloatArray) -> None:
+        """Set what the encoders read to the physics' joint state, without a step.
+
+        For a pose set from outside (the sim's start pose): drives report their encoders
+        from power-on, before the first step. Stuck encoders keep their reading.
+        """
+        stuck = self._stuck if self._any_stuck else None
+        if stuck is None:
+            np.copyto(self._q_enc, q)
+            np.copyto(self._dq_enc, dq)
+        else:
+            np.copyto(self._q_enc, q, where=~stuck)
+            np.copyto(self._dq_enc, dq, where=~stuck)
+
     def step(self, q: FloatArray, dq: FloatArray, t_s: float) -> FloatArray:
         """Advance every drive by ``dt_s`` and return the joint torques to apply [N·m].
 

@@ -294,6 +294,9 @@ class SimBank:
         self.data.qpos[self.index.qpos_slice] = conv.q_pin_to_mj(q)
         self.data.qvel[self.index.qvel_slice] = conv.v_pin_to_mj(q, v_pin)
         mujoco.mj_forward(self.model, self.data)
+        # the encoders read the new pose at once (the STATE frames sent before the first
+        # physics step report it, not zeros)
+        self.actuators.sense(self._joint_q(), self._joint_dq())
 
     def _lowest_foot_m(self) -> float:
         """Height of the lowest point of the foot spheres above the floor [m]."""

@@ -15,6 +15,7 @@ import pytest
 
 from deploy.runtime import RobotRuntime, RuntimeConfig
 from hal.sim.bank import BankConfig, PushProfile, SimBank
+from hal.types import StatusBits
 from wbc.phases import Phase, Request
 from wbc.script import ScriptStep
 
@@ -38,6 +39,7 @@ def _truth(bank: SimBank, knees: list[int]) -> Any:
             "t": t, "q": bank.q_pin(),
             "feet_z": {f: float(bank.data.site_xpos[s][2]) for f, s in feet.items()},
             "feet_xy": {f: bank.data.site_xpos[s][:2].copy() for f, s in feet.items()},
+            "saturated": np.flatnonzero(bank.actuators.status & int(StatusBits.SATURATED)),
             "knee_tau": np.abs(bank.actuators.tau_measured[knees]).max(),
             "push": float(np.linalg.norm(bank.push_force_N())),
         }
@@ -57,6 +59,7 @@ def run_trial(desc: Any, seconds: float, script: tuple[ScriptStep, ...] | None,
         row = dict(rec.truth)
         row["phase"] = rec.phase
         row["mode"] = rec.command.mode.copy()
+        row["tau_cmd"] = [round(float(x), 2) for x in rec.command.tau_ff]
         rows.append(row)
         if estop_at_s is not None and rec.tick == round(estop_at_s * RATE_HZ) - 1:
             rt.mailbox.post("estop")
@@ -78,7 +81,9 @@ def _common_checks(run: Run) -> None:
     c = run.bank.counters
     assert c.cone_violations == 0
     assert c.other_contacts == 0, run.bank.other_contact_names
-    assert c.saturated_periods == 0
+    sat = [(r["t"], r["phase"], r["saturated"].tolist(), r["tau_cmd"]) for r in run.rows
+           if r["saturated"].size]
+    assert c.saturated_periods == 0, f"saturated at (t, phase, joints, tau_ff): {sat[:5]}"
 
 
 @pytest.mark.slow

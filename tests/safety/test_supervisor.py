@@ -150,3 +150,79 @@ def test_suf_process_worker_answers_without_blocking(anymal) -> None:
     finally:
         worker.stop()
     assert worker.stats.computed >= 1
+
+
+def _tilted(deg: float) -> np.ndarray:
+    q = Q_LEVEL.copy()
+    half = np.radians(deg) / 2.0
+    q[3:7] = [np.sin(half), 0.0, 0.0, np.cos(half)]  # roll about x (quaternion x y z w)
+    return q
+
+
+def test_the_tilt_check_fires_after_a_controller_fault(sup) -> None:
+    sup.latch_fault(1.0, "controller", "InfeasibleProblem: level 1")
+    v = sup.pre_check(1.1, fresh(), ImuSample(), Q_LEVEL)
+    assert v.damping and v.events == []  # nothing new while the robot is level
+    v = sup.pre_check(1.2, fresh(), ImuSample(), _tilted(45.0))
+    assert [e.source for e in v.events] == ["tilt"]  # seen on live data, reported once
+    assert sup.latched.startswith("controller")  # the first fault stays latched
+    assert sup.pre_check(1.3, fresh(), ImuSample(), _tilted(50.0)).events == []
+
+
+def _support(value: float, direction, t: float, suf_n: float = 110.0) -> SufSample:
+    d = np.asarray(direction, dtype=float)
+    return SufSample(suf_n, np.array([1.0, 0.0, 0.0]), "optimal", t, ("LF_FOOT",), 1.0,
+                     value, d / np.linalg.norm(d))
+
+
+def test_a_push_near_the_rejectable_force_in_its_direction_lowers(sup) -> None:
+    cfg = sup.cfg
+    # a steady push at 60 % of the 120 N that can be rejected along +y: no lowering
+    for k in range(40):
+        t = 1.0 + k * 0.0025
+        v = sup.post_check(t, None, "STAND", _support(120.0, [0, 1, 0], t), [0.0, 72.0, 0.0])
+        assert v.request is None
+    assert sup.push_ratio == pytest.approx(0.6)
+    # at the threshold: lower, with the figures in the event
+    t = 1.2
+    v = sup.post_check(t, None, "STAND", _support(120.0, [0, 1, 0], t),
+                       [0.0, cfg.push_lower_ratio * 120.0 + 1.0, 0.0])
+    assert v.request == "lower" and v.events[0].source == "push"
+    assert "120 N" in v.events[0].message
+
+
+def test_a_rising_push_lowers_before_it_reaches_the_threshold(sup) -> None:
+    cfg = sup.cfg
+    rate = 100.0  # N/s
+    requested = None
+    for k in range(400):
+        t = 1.0 + k * 0.0025
+        f = rate * (t - 1.0)
+        v = sup.post_check(t, None, "STAND", _support(120.0, [0, 1, 0], t), [0.0, f, 0.0])
+        if v.request == "lower":
+            requested = f
+            break
+    assert requested is not None
+    # the trend looks push_horizon_s ahead: lowering starts about rate · horizon early
+    early = cfg.push_lower_ratio * 120.0 - requested
+    assert early == pytest.approx(rate * cfg.push_horizon_s, abs=8.0)
+
+
+def test_the_push_check_ignores_small_pushes_other_phases_and_old_samples(sup) -> None:
+    cfg = sup.cfg
+    t = 2.0
+    small = cfg.push_min_N - 1.0
+    assert sup.post_check(t, None, "STAND", _support(10.0, [0, 1, 0], t),
+                          [0.0, small, 0.0]).request is None
+    assert sup.post_check(t, None, "ON_PRONGS", _support(120.0, [0, 1, 0], t),
+                          [0.0, 110.0, 0.0]).request is None
+    old = _support(120.0, [0, 1, 0], t - 1.0)
+    assert sup.post_check(t, None, "STAND", old, [0.0, 110.0, 0.0]).request is None
+
+
+def test_without_a_support_in_the_push_direction_the_suf_is_the_limit(sup) -> None:
+    t = 3.0
+    # the support was computed for +x; the push is along +y: judged against the SUF (50 N)
+    v = sup.post_check(t, None, "STAND", _support(500.0, [1, 0, 0], t, suf_n=50.0),
+                       [0.0, 40.0, 0.0])
+    assert v.request == "lower" and "SUF" in v.events[0].message

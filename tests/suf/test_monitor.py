@@ -8,6 +8,7 @@ import pytest
 from hal.description import load_description
 from suf import ExactSolver, SufInputError
 from suf.case import parse_case
+from suf.models import wbc_contacts
 from suf.monitor import SufMonitor
 from suf.problem import contact_positions
 from wbc.model import build_model
@@ -113,3 +114,20 @@ def test_arm_robot_defaults_to_the_arm_end_effector():
     assert mon.end_effector == rm.desc.end_effector
     res = mon.compute(rm.q_on_prongs(), FEET + PRONGS)
     assert res.status == "optimal" and res.suf_N > 0.0
+
+
+@pytest.mark.parametrize("direction", [(1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (-1.0, 1.0, 0.0)])
+def test_support_along_a_direction_is_the_single_metric_of_the_same_problem(monitor, rm,
+                                                                             direction):
+    from suf.methods import make_solver
+    from suf.problem import ProblemBuilder
+
+    q = rm.q_stand()
+    res = monitor.compute(q, FEET, support_direction=np.array(direction) * 3.0)
+    builder = ProblemBuilder(rm.model, wbc_contacts(rm, FEET), monitor.end_effector,
+                             monitor.mu, monitor.tau_max)
+    single = make_solver("single", direction=np.array(direction)).solve(builder.build(q))
+    assert res.info["support_N"] == pytest.approx(single.suf_N, rel=1e-6)
+    assert res.info["support_N"] >= res.suf_N - 1e-6  # no direction is below the SUF
+    with pytest.raises(SufInputError):
+        monitor.compute(q, FEET, support_direction=np.zeros(3))

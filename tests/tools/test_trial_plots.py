@@ -53,6 +53,7 @@ def test_quick_run_writes_figures_and_json(tmp_path: Path, capsys: pytest.Captur
     assert push["prongs"]["phase_at_push"] == "ON_PRONGS"
     assert {"peak_knee_tau_ratio", "torque_amplification_ratio", "compliance_ratio",
             "knee_torque_lower_on_prongs", "torso_stiffer_on_prongs"} <= set(push["compare"])
-    # the standing robot yields to a 30 N push (a few mm), and comes back after the release
-    assert push["standing"]["disp_x_hold_mean_mm"] > 0.5
+    # the standing robot yields to a 30 N push by less than a few mm (the controller resists
+    # the estimated push), and comes back after the release
+    assert 0.0 < push["standing"]["disp_x_hold_mean_mm"] < 5.0
     assert push["standing"]["disp_after_release_mm"] < push["standing"]["disp_x_peak_mm"]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -272,7 +273,7 @@ def test_controller_compute_builds_the_task_levels(robot):
     """WholeBodyController.compute (fast path) = the Task builders + LevelBuilder.build."""
     from wbc.controller import PhaseTargets, SwingTarget, WholeBodyController, rotation_rpy
 
-    ctrl = WholeBodyController(robot, 400.0, backend="daqp")
+    ctrl = WholeBodyController(robot, 400.0, backend="daqp", support_force=False)
     q = robot.q_on_prongs()
     v = 0.05 * np.random.default_rng(7).normal(size=robot.nv)
     prongs = tuple(robot.prong_frame_ids)
@@ -340,18 +341,20 @@ def test_controller_falls_back_then_reports_both_backends(robot):
 
 
 class _FailFromLevel:
-    """Fault injection around a real backend: every QP at level ≥ ``level`` reports failure."""
+    """Fault injection around a real backend: every QP at level ≥ ``level`` reports failure
+    (the first ``times`` of them, if given)."""
 
-    def __init__(self, inner, level: int) -> None:
+    def __init__(self, inner, level: int, times: int | None = None) -> None:
         self.inner = inner
         self.level = level
+        self.times = times
         self.name = f"{inner.name}-fail-from-{level}"
         self.injected = 0
 
     def solve(self, key, H, g, C, lb, ub, z_guess, first=False):
         from wbc.hqp import QpResult
 
-        if key[0] >= self.level:
+        if key[0] >= self.level and (self.times is None or self.injected < self.times):
             self.injected += 1
             return QpResult(np.full(H.shape[0], np.nan), "INJECTED_FAILURE", False, False, 0)
         return self.inner.solve(key, H, g, C, lb, ub, z_guess, first)
@@ -400,19 +403,32 @@ def test_controller_drops_only_low_priority_levels_for_a_bounded_number_of_ticks
     assert ctrl.consecutive_degraded == 0
 
 
-def test_controller_never_drops_a_high_priority_level(robot):
-    """A failure at the torso levels raises: only swing feet and torque min may be dropped."""
+def test_a_failing_torso_level_keeps_the_dynamics_or_raises_when_told(robot):
+    """A failure at the torso levels keeps the solution of the levels above (level 1: the
+    dynamics and hard limits); with ``degrade_from_level=3`` only swing feet and torque min
+    may be dropped and the same failure raises; ``None`` never degrades."""
     from wbc.controller import WholeBodyController
     from wbc.errors import SolverError
     from wbc.hqp import DaqpBackend, HqpSolver, ProxsuiteBackend
 
     q, v, targets = _on_prongs_targets(robot)
     ctrl = WholeBodyController(robot, 400.0, backend="daqp")
-    ctrl.solver = HqpSolver(_FailFromLevel(DaqpBackend(), 1), ls_first=False)
-    ctrl.fallback = HqpSolver(_FailFromLevel(ProxsuiteBackend(), 1), ls_first=False)
+    ctrl.solver = HqpSolver(_FailFromLevel(DaqpBackend(), 1, times=1), ls_first=False)
+    ctrl.fallback = HqpSolver(_FailFromLevel(ProxsuiteBackend(), 1, times=1), ls_first=False)
+    out = ctrl.compute(q, v, targets)
+    assert out.degraded and out.level_status[1:4] == ("dropped",) * 3
+    assert ctrl.degraded_ticks == 1
+    # the hard limits, with the torque minimisation in the torso levels' place
+    L = ctrl.last_problem.levels
+    expected = HqpSolver(DaqpBackend()).solve((L[0], L[4]))
+    np.testing.assert_allclose(out.solution.x, expected.x, atol=1e-6)
+    assert np.all(np.abs(out.tau_Nm) <= robot.tau_max_Nm + 1e-6)
+    strict = WholeBodyController(robot, 400.0, backend="daqp", degrade_from_level=3)
+    strict.solver = HqpSolver(_FailFromLevel(DaqpBackend(), 1), ls_first=False)
+    strict.fallback = HqpSolver(_FailFromLevel(ProxsuiteBackend(), 1), ls_first=False)
     with pytest.raises(SolverError):
-        ctrl.compute(q, v, targets)
-    assert ctrl.degraded_ticks == 0
+        strict.compute(q, v, targets)
+    assert strict.degraded_ticks == 0
     never = WholeBodyController(robot, 400.0, backend="daqp", degrade_from_level=None)
     never.solver = HqpSolver(_FailFromLevel(DaqpBackend(), 4), ls_first=False)
     never.fallback = HqpSolver(_FailFromLevel(ProxsuiteBackend(), 4), ls_first=False)
@@ -433,3 +449,41 @@ def test_hqp_n_levels_validates_and_reports_dropped(robot):
     assert sol.dropped_levels() == (3, 4)
     with pytest.raises(ValueError, match="n_levels"):
         hqp.solve(ctrl.last_problem, n_levels=0)
+
+
+def test_on_the_prongs_the_feet_get_a_horizontal_force_task(robot):
+    """Both prongs down: level 3 adds two rows on the feet's horizontal force, equal to
+    their share of the force reference plus the PD force of the prongs' slip."""
+    from wbc.controller import WholeBodyController
+
+    q, v, targets = _on_prongs_targets(robot)
+    targets = dataclasses.replace(targets, fz_max_N={})
+    ctrl = WholeBodyController(robot, 400.0)
+    push = np.array([30.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    ctrl.compute(q, v, targets, push)  # the prongs touch down here: their anchor
+    slipped = q.copy()
+    slipped[:2] += [-0.01, 0.02]  # the robot, prongs and all, moved (the prongs slipped)
+    out = ctrl.compute(slipped, v, targets, push)
+    L = ctrl.last_problem.levels[2]
+    assert L.task_names == ("base_linear", "support_force")
+    g = targets.gains
+    ref = ctrl.builder.force_reference(ctrl.last_problem.contacts, push[:3])
+    feet = [i for i, c in enumerate(ctrl.last_problem.contacts) if "FOOT" in c.name]
+    share = sum(ref[3 * i:3 * i + 2] for i in feet)
+    expected = share + g.support_lin_kp * np.array([0.01, -0.02])
+    np.testing.assert_allclose(L.b[-2:], expected, atol=1e-9)
+    got = sum(out.forces_N[ctrl.last_problem.contacts[i].name][:2] for i in feet)
+    np.testing.assert_allclose(got, expected, atol=1e-3)  # the contacts have that freedom
+    total = sum(out.forces_N.values())
+    np.testing.assert_allclose(total[:2], -push[:2], atol=1e-6)  # and resist the push
+    # standing, or with the task switched off, there are no such rows
+    # the anchor is where the tips were when both prongs came down: no slip, no PD force
+    rolled = q.copy()
+    rolled[3:7] = [np.sin(0.05), 0.0, 0.0, np.cos(0.05)]
+    fresh = WholeBodyController(robot, 400.0)
+    fresh.compute(rolled, v, targets, push)
+    out = fresh.compute(rolled, v, targets, push)
+    np.testing.assert_allclose(fresh.last_problem.levels[2].b[-2:], share, atol=1e-9)
+    off = WholeBodyController(robot, 400.0, support_force=False)
+    off.compute(q, v, targets, push)
+    assert off.last_problem.levels[2].task_names == ("base_linear",)

@@ -78,6 +78,7 @@ def test_without_the_lift_the_same_rise_is_infeasible(rm):
     assert ph.request("lower", t)[0]
     t, _ = _run(rm, ctrl, ph, q, v, t, ph.cfg.blend_s + 0.2)  # (the make blend lifts too)
     ctrl.lift_caps_on_infeasible = False
+    ctrl.relax_on_infeasible = False
     assert ph.request("rise", t)[0]
     with pytest.raises(InfeasibleProblem):
         _run(rm, ctrl, ph, q, v, t, ph.cfg.blend_s + 0.2)

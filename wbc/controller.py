@@ -56,7 +56,8 @@ class Gains:
     support-wrench task that holds the base with the feet when both prongs are down (the base
     then has no freedom, so a slip of the prongs becomes a force the feet add to their share):
     ``support_lin_kp`` [N/m], ``support_lin_kd`` [N·s/m] on the prong tips' horizontal
-    position.
+    position, ``support_pitch_kp`` [N·m/rad], ``support_pitch_kd`` [N·m·s/rad] on the torso's
+    pitch about the base origin.
     """
 
     base_kp: float = 400.0
@@ -67,6 +68,8 @@ class Gains:
     swing_kd: float = 20.0
     support_lin_kp: float = 3000.0
     support_lin_kd: float = 400.0
+    support_pitch_kp: float = 1000.0
+    support_pitch_kd: float = 50.0
 
 
 @dataclass(frozen=True)
@@ -207,6 +210,8 @@ class WholeBodyController:
         """The problem of the last compute (for tests and post-mortems)."""
         self._errors: dict[str, FloatArray] = {}
         self._prong_anchor: FloatArray | None = None
+        self._pitch_anchor = np.eye(3)
+        """Torso orientation when both prongs touched down (base to world)."""
         """Mean horizontal position of the prong tips when both touched down, world [m]."""
         self._times: dict[str, float] = {}
 
@@ -324,7 +329,7 @@ class WholeBodyController:
             w_base = np.concatenate([Rt @ ew[:3], Rt @ ew[3:]])
             f_world = ew[:3]
         linear = [MotionRows("base_linear", J6[:3], rhs_lin)]
-        support = self._support_force(contacts, targets, f_world)
+        support = self._support_force(contacts, targets, f_world, oMb.rotation, vel6[3:])
         if support is not None:
             linear.append(support)
         motion = ([MotionRows("base_angular", J6[3:], rhs_ang)], linear, swing)
@@ -435,7 +440,8 @@ class WholeBodyController:
         return None
 
     def _support_force(self, contacts: tuple[Contact, ...], targets: PhaseTargets,
-                       f_world: FloatArray | None) -> MotionRows | None:
+                       f_world: FloatArray | None, R_world_base: FloatArray,
+                       w_world: FloatArray) -> MotionRows | None:
         """Both prongs down: the feet's horizontal force = their share + a PD force.
 
         Two rows on the stance feet's forces (world): their horizontal sum equals that of the
@@ -445,8 +451,16 @@ class WholeBodyController:
         these rows nothing would react when the prongs slip under a push the sensors cannot
         see: the feet push the robot back to where its prongs stood. The tips, not the base:
         a torso that rolls or pitches about its prongs (a lean) moves the base, not the tips.
-        (No moment rows: a moment the feet add presses some feet harder, and as the contacts
-        cannot pull, that lifts the robot off its prongs.)
+        A third row does the same for the pitch about the base origin (the horizontal axis
+        square to the prong line): the moment of the feet's forces equals their share plus
+        ``kp e − kd ω`` of the torso's pitch away from where it was when both prongs touched
+        down, so when a push tips the torso over one prong (the other unloads: the sensors
+        cannot see it before), the feet take the moment over. The pitch row is there only
+        while all four feet stand without a blend cap (not while legs are being freed or
+        placed: then the remaining feet have no such moment to spare). No row about the prong
+        line itself: there the observed push is fed forward, and an extra roll moment of the
+        feet presses one side harder and lifts the robot off its prongs (the contacts cannot
+        pull).
         """
         names = targets.contacts
         if not self.support_force or not all(p in names for p in self._prong_names):
@@ -457,22 +471,37 @@ class WholeBodyController:
             return None
         model, data = self._model, self.data
         tips = [self._frame_of[p] for p in self._prong_names]
+        axis = data.oMf[tips[1]].translation - data.oMf[tips[0]].translation
+        pitch = np.cross(np.array([0.0, 0.0, 1.0]), axis)
+        n_pitch = float(np.linalg.norm(pitch))
+        pitch = pitch / n_pitch if n_pitch > 1e-9 else np.array([0.0, 1.0, 0.0])
+        o = data.oMf[self._base].translation
         p = np.mean([data.oMf[f].translation[:2] for f in tips], axis=0)
         pd = np.mean([pin.getFrameVelocity(model, data, f, _LWA).linear[:2] for f in tips],
                      axis=0)
         if self._prong_anchor is None:
             self._prong_anchor = p.copy()
+            self._pitch_anchor = R_world_base.copy()
         nv = model.nv
         k = len(contacts)
-        J = np.zeros((2, nv + 3 * k))
+        all_feet = len(feet) == len(self._foot_names) and all(
+            contacts[i].fz_max_N == math.inf for i in feet)
+        J = np.zeros((3 if all_feet else 2, nv + 3 * k))
         for i in feet:
             c0 = nv + 3 * i
             J[0, c0] = 1.0
             J[1, c0 + 1] = 1.0
+            if all_feet:  # (r × f) · u = f · (u × r)
+                J[2, c0:c0 + 3] = np.cross(pitch,
+                                           data.oMf[contacts[i].frame_id].translation - o)
         g = targets.gains
         ref = self.builder.force_reference(contacts, f_world)
         target = J[:, nv:] @ ref
-        target += g.support_lin_kp * (self._prong_anchor - p) - g.support_lin_kd * pd
+        target[:2] += g.support_lin_kp * (self._prong_anchor - p) - g.support_lin_kd * pd
+        if all_feet:
+            e_pitch = float(orientation_error_world(R_world_base, self._pitch_anchor) @ pitch)
+            target[2] += (g.support_pitch_kp * e_pitch
+                          - g.support_pitch_kd * float(w_world @ pitch))
         return MotionRows("support_force", J, target)
 
     def _degraded(self, problem: WbcProblem, first: SolverError, second: SolverError,

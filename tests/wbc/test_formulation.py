@@ -452,7 +452,7 @@ def test_hqp_n_levels_validates_and_reports_dropped(robot):
 
 
 def test_on_the_prongs_the_feet_get_a_horizontal_force_task(robot):
-    """Both prongs down: level 3 adds two rows on the feet's horizontal force, equal to
+    """Both prongs down: level 3 adds rows on the feet's horizontal force (and pitch moment),
     their share of the force reference plus the PD force of the prongs' slip."""
     from wbc.controller import WholeBodyController
 
@@ -471,7 +471,7 @@ def test_on_the_prongs_the_feet_get_a_horizontal_force_task(robot):
     feet = [i for i, c in enumerate(ctrl.last_problem.contacts) if "FOOT" in c.name]
     share = sum(ref[3 * i:3 * i + 2] for i in feet)
     expected = share + g.support_lin_kp * np.array([0.01, -0.02])
-    np.testing.assert_allclose(L.b[-2:], expected, atol=1e-9)
+    np.testing.assert_allclose(L.b[-3:-1], expected, atol=1e-9)
     got = sum(out.forces_N[ctrl.last_problem.contacts[i].name][:2] for i in feet)
     np.testing.assert_allclose(got, expected, atol=1e-3)  # the contacts have that freedom
     total = sum(out.forces_N.values())
@@ -483,7 +483,7 @@ def test_on_the_prongs_the_feet_get_a_horizontal_force_task(robot):
     fresh = WholeBodyController(robot, 400.0)
     fresh.compute(rolled, v, targets, push)
     out = fresh.compute(rolled, v, targets, push)
-    np.testing.assert_allclose(fresh.last_problem.levels[2].b[-2:], share, atol=1e-9)
+    np.testing.assert_allclose(fresh.last_problem.levels[2].b[-3:-1], share, atol=1e-9)
     off = WholeBodyController(robot, 400.0, support_force=False)
     off.compute(q, v, targets, push)
     assert off.last_problem.levels[2].task_names == ("base_linear",)

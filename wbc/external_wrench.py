@@ -243,15 +243,26 @@ class ExternalWrenchObserver:
         feet: dict[str, FloatArray] = {}
         prongs_in = False
         tips: list[FloatArray] = []
-        for name in contacts:
-            fid = self._feet.get(name)
-            if fid is not None:
-                J = pin.getFrameJacobian(model, data, fid, _LWA)[:3]
-                cols = self._leg_cols[name]
-                f, *_ = np.linalg.lstsq(J[:, cols].T, r[cols], rcond=1e-6)
-                feet[name] = f
+        stance = [n for n in contacts if n in self._feet]
+        if stance:
+            # each stance foot's force from its own leg's rows: J_legᵀ f = r_leg, one batched
+            # 3 × 3 solve (a singular leg, e.g. stretched straight: least squares instead)
+            Js = [pin.getFrameJacobian(model, data, self._feet[f], _LWA)[:3] for f in stance]
+            A = np.stack([J[:, self._leg_cols[f]].T for J, f in zip(Js, stance, strict=True)])
+            b = np.stack([r[self._leg_cols[f]] for f in stance])
+            try:
+                # |det| against the scale of the block: a leg near its singularity
+                scale = np.einsum("kij,kij->k", A, A) ** 1.5
+                if not (np.abs(np.linalg.det(A)) > 1e-9 * scale).all():
+                    raise np.linalg.LinAlgError("a leg is near its singularity")
+                fs = np.linalg.solve(A, b[..., None])[..., 0]
+            except np.linalg.LinAlgError:
+                fs = np.stack([np.linalg.lstsq(a, y, rcond=1e-6)[0] for a, y in
+                               zip(A, b, strict=True)])
+            for foot, J, f in zip(stance, Js, fs, strict=True):
+                feet[foot] = f
                 w -= J[:, :6].T @ f
-                continue
+        for name in contacts:
             pid = self._prongs.get(name)
             if pid is not None:
                 prongs_in = True

@@ -779,6 +779,17 @@ def _children_cpu_s() -> float:
         return 0.0
 
 
+def _report_header(opts: Any, mode: str) -> dict[str, Any]:
+    """The JSON line's first fields: what ran, when, where (with the machine's yardstick)."""
+    return {
+        "bench": "push", "mode": mode,
+        "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
+        "command": opts.command,
+        "machine": {"platform": platform.platform(), "python": platform.python_version(),
+                    "cpus": os.cpu_count(), "loadavg": loadavg(), "yardstick": yardstick()},
+    }
+
+
 def main(opts: Options) -> dict[str, Any]:
     """Run every case; return the report (JSON-able).
 
@@ -792,11 +803,7 @@ def main(opts: Options) -> dict[str, Any]:
     limit = StaticLimit(rm)
     w0, c0 = time.perf_counter(), time.process_time()
     out: dict[str, Any] = {
-        "bench": "push", "mode": "cases",
-        "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
-        "command": opts.command,
-        "machine": {"platform": platform.platform(), "python": platform.python_version(),
-                    "cpus": os.cpu_count(), "loadavg": loadavg(), "yardstick": yardstick()},
+        **_report_header(opts, "cases"),
         "options": {"cases": [c.label for c in opts.cases],
                     "ramp_rate_N_s": opts.ramp_rate_N_s, "suf_rate_hz": opts.suf_rate_hz,
                     "quick": opts.quick, "rate_hz": RATE_HZ, "limit_margin": LIMIT_MARGIN,
@@ -1069,11 +1076,7 @@ def main_random(opts: Options) -> dict[str, Any]:
     pushes = draw_random_pushes(limit, opts.random_n, opts.seed, opts.random_groups)
     w0, c0 = time.perf_counter(), time.process_time()
     out: dict[str, Any] = {
-        "bench": "push", "mode": "random",
-        "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
-        "command": opts.command,
-        "machine": {"platform": platform.platform(), "python": platform.python_version(),
-                    "cpus": os.cpu_count(), "loadavg": loadavg(), "yardstick": yardstick()},
+        **_report_header(opts, "random"),
         "options": {"n": opts.random_n, "seed": opts.seed, "groups": list(opts.random_groups),
                     "suf_rate_hz": opts.suf_rate_hz, "rate_hz": RATE_HZ,
                     "push_start_s": RANDOM_PUSH_START_S, "hold_s": RANDOM_HOLD_S,
